@@ -1,0 +1,64 @@
+"""Action path: [-1, 1] actions -> joint references -> Butterworth low-pass -> the PD servo.
+
+The interpolation to 1 kHz with a speed limit happens inside MuJoCo (integrator actuators,
+see robots/jueying/jueying.xml); :func:`reference_rate` gives the ctrl that reaches a target in
+one policy period.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+
+class ActionFilter:
+    """First-order Butterworth low-pass applied per joint at the policy rate.
+
+    y_k = b0 x_k + b1 x_{k-1} - a1 y_{k-1}; coefficients from ``scipy.signal.butter``.
+
+    Args:
+        cutoff_hz: -3 dB frequency (Hz).
+        sample_hz: rate at which references arrive (the policy rate, Hz).
+        dim: number of channels (12 joints).
+    """
+
+    def __init__(self, cutoff_hz: float, sample_hz: float, dim: int = 12) -> None:
+        if not 0 < cutoff_hz < sample_hz / 2:
+            raise ValueError(
+                f"env.filter_cutoff_hz: {cutoff_hz} Hz must lie in (0, {sample_hz / 2}) "
+                f"(below the Nyquist rate of the {sample_hz} Hz policy)"
+            )
+        b, a = signal.butter(1, cutoff_hz, btype="low", fs=sample_hz)
+        self.b = b.astype(np.float64)
+        self.a = a.astype(np.float64)
+        self.dim = dim
+        self._x = np.zeros(dim)
+        self._y = np.zeros(dim)
+
+    def reset(self, value: np.ndarray) -> None:
+        """Start at steady state on ``value`` (12,)."""
+        self._x = np.array(value, dtype=np.float64)
+        self._y = np.array(value, dtype=np.float64)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Filter one sample ``x`` (12,); returns the filtered (12,)."""
+        y = self.b[0] * x + self.b[1] * self._x - self.a[1] * self._y
+        self._x = np.array(x, dtype=np.float64)
+        self._y = y
+        return y.copy()
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._x.copy(), self._y.copy()
+
+    def gain_at(self, freq_hz: float, sample_hz: float) -> float:
+        """Magnitude response |H(e^{jw})| at ``freq_hz``."""
+        _, h = signal.freqz(self.b, self.a, worN=[freq_hz], fs=sample_hz)
+        return float(np.abs(h[0]))
+
+
+def reference_rate(
+    target: np.ndarray, current: np.ndarray, period_s: float, limit: float
+) -> np.ndarray:
+    """Reference rate (rad/s) that moves ``current`` to ``target`` in ``period_s``, clipped to
+    +-``limit`` (the joint speed limit)."""
+    return np.clip((target - current) / period_s, -limit, limit)

@@ -1,0 +1,90 @@
+"""A reference diagonal trot (period 0.6 s) built from foot trajectories and leg inverse kinematics.
+
+The paper imitated the maker's trotting gait, which is not public. This one is a textbook trot:
+diagonal pairs (FL, HR) and (FR, HL) half a period apart, duty factor 0.5; in stance the foot
+slides back under the hip at the reference speed, in swing it returns along a cosine profile and
+lifts by ``swing_height`` (a half sine). Joint references come from planar two-link inverse
+kinematics with the hip roll at 0.
+
+Leg kinematics (axes (0, -1, 0), knees pointing back, as the paper's table S2 convention):
+foot x = L1 sin(q1) + L2 sin(q1 + q2), foot z = -L1 cos(q1) - L2 cos(q1 + q2), relative to the hip
+pitch axis, with q1 the hip pitch and q2 the knee.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from melacli import robot
+from melacli.env.config import GaitConfig
+
+PAIR_OFFSET = np.array([0.0, 0.5, 0.5, 0.0])
+"""Phase offset of each leg (FL, FR, HL, HR): the diagonal pairs move together."""
+
+
+def leg_fk(q1: np.ndarray, q2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Foot (x, z) relative to the hip pitch axis (m) for hip pitch ``q1`` and knee ``q2`` (rad)."""
+    l1, l2 = robot.UPPER_LEG, robot.LOWER_LEG
+    x = l1 * np.sin(q1) + l2 * np.sin(q1 + q2)
+    z = -l1 * np.cos(q1) - l2 * np.cos(q1 + q2)
+    return x, z
+
+
+def leg_ik(x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hip pitch and knee (rad, knee > 0) that put the foot at (x, z) (m); unreachable targets
+    are clipped to the workspace."""
+    l1, l2 = robot.UPPER_LEG, robot.LOWER_LEG
+    d2 = x * x + z * z
+    c2 = np.clip((d2 - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0, 1.0)
+    q2 = np.arccos(c2)
+    q1 = np.arctan2(x, -z) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+    return q1, q2
+
+
+class ReferenceGait:
+    """Joint references and contact references of the reference trot as functions of phase."""
+
+    def __init__(self, cfg: GaitConfig) -> None:
+        self.cfg = cfg
+        self.period = cfg.period_s
+        self.step_length = cfg.forward_speed * cfg.period_s * 0.5  # m per stance
+        x0, z0 = leg_fk(np.array(cfg.hip_pitch), np.array(cfg.knee))
+        self.x0, self.z0 = float(x0), float(z0)
+
+    def leg_phase(self, phase: float) -> np.ndarray:
+        """(4,) phase of each leg in [0, 1); stance on [0, 0.5), swing on [0.5, 1)."""
+        return np.mod(phase + PAIR_OFFSET, 1.0)
+
+    def foot_targets(self, phase: float) -> tuple[np.ndarray, np.ndarray]:
+        """Foot (x, z) of the four legs relative to their hips (m), each (4,)."""
+        p = self.leg_phase(phase)
+        half = self.step_length / 2
+        stance = p < 0.5
+        s = np.where(stance, p / 0.5, (p - 0.5) / 0.5)
+        x = np.where(stance, half - 2 * half * s, -half + 2 * half * (1 - np.cos(np.pi * s)) / 2)
+        z = np.where(stance, 0.0, self.cfg.swing_height * np.sin(np.pi * s))
+        return self.x0 + x, self.z0 + z
+
+    def joint_reference(self, phase: float) -> np.ndarray:
+        """(12,) joint references (rad) at ``phase`` in [0, 1)."""
+        x, z = self.foot_targets(phase)
+        q1, q2 = leg_ik(x, z)
+        q = np.zeros((4, 3))
+        q[:, 1] = q1
+        q[:, 2] = q2
+        return q.reshape(12)
+
+    def joint_velocity(self, phase: float, dt: float = 1e-3) -> np.ndarray:
+        """(12,) reference joint velocities (rad/s) by central differences."""
+        dp = dt / self.period
+        return (self.joint_reference(phase + dp) - self.joint_reference(phase - dp)) / (2 * dt)
+
+    def contact_reference(self, phase: float) -> np.ndarray:
+        """(4,) bool: which feet are in stance at ``phase``."""
+        return self.leg_phase(phase) < 0.5
+
+
+def phase_vector(phase: float) -> np.ndarray:
+    """(2,) the phase clock (sin 2 pi p, cos 2 pi p) of fig. S23."""
+    a = 2 * np.pi * phase
+    return np.array([np.sin(a), np.cos(a)])

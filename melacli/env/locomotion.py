@@ -1,0 +1,266 @@
+"""The gymnasium environment shared by the three tasks.
+
+Timing: one ``step`` is one policy period (1 / policy_hz = 40 ms), i.e. ``n_substeps`` = 40 physics
+steps of 1 ms inside a single ``mj_step(m, d, nstep)`` call; the PD servo and the reference
+interpolation run inside MuJoCo at the physics rate.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from melacli import robot
+from melacli.config import deep_merge
+from melacli.env import layout, poses
+from melacli.env import rewards as R
+from melacli.env.config import EnvConfig
+from melacli.env.control import ActionFilter, reference_rate
+from melacli.env.gait import ReferenceGait, phase_vector
+from melacli.env.physics import Physics, rot_z
+from melacli.env.tasks import default_env_config_dict, get_task
+
+
+def load_model(path: str | None = None) -> mujoco.MjModel:
+    """Compile the Jueying scene (or another MJCF at ``path``)."""
+    return mujoco.MjModel.from_xml_path(str(path or robot.scene_path()))
+
+
+def make_config(task: str, config: EnvConfig | dict[str, Any] | None) -> EnvConfig:
+    """Resolve a config: the task's defaults, then ``config`` (a dict of overrides or a model)."""
+    if isinstance(config, EnvConfig):
+        return config
+    data = deep_merge(default_env_config_dict(task), dict(config or {}))
+    data["task"] = task
+    return EnvConfig.model_validate(data)
+
+
+class LocomotionEnv(gym.Env):
+    """Jueying on MuJoCo for one task of ``melacli.env.tasks.TASKS``.
+
+    Observation: float32 (25,) in the layout of :mod:`melacli.env.layout`, with the fields the task
+    does not use set to 0. Action: float32 (12,) in [-1, 1], mapped to joint references by
+    :func:`melacli.robot.action_to_reference`. Reward: in [0, 1], the table S4 weighted sum of the
+    table S3 terms, each term in ``info["reward_terms"]``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(
+        self,
+        task: str = "fall-recovery",
+        config: EnvConfig | dict[str, Any] | None = None,
+        render_mode: str | None = None,
+        model: mujoco.MjModel | None = None,
+        width: int = 480,
+        height: int = 360,
+    ) -> None:
+        self.spec_task = get_task(task)
+        self.cfg = make_config(task, config)
+        self.model = model if model is not None else load_model()
+        self.model.opt.timestep = self.cfg.physics_dt
+        self.physics = Physics(self.model)
+        self.period = 1.0 / self.cfg.policy_hz
+        self.n_substeps = int(round(self.period / self.cfg.physics_dt))
+        self.max_steps = int(round(self.cfg.episode_s * self.cfg.policy_hz))
+        self.filter = ActionFilter(self.cfg.filter_cutoff_hz, self.cfg.policy_hz)
+        self.gait = ReferenceGait(self.cfg.gait)
+        self.mask = layout.mask_for(self.spec_task.obs_fields)
+        self.weights = {k: v for k, v in self.cfg.reward.model_dump().items() if v != 0.0}
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (layout.OBS_DIM,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (layout.ACT_DIM,), np.float32)
+        self.render_mode = render_mode
+        self._width, self._height = width, height
+        self._renderer: mujoco.Renderer | None = None
+        self._acts = self.physics.idx.actuators
+        self.t = 0.0
+        self.steps = 0
+        self.phase0 = 0.0
+        self.goal = np.zeros(2)
+        self.init_pose = ""
+        self._bad_qacc = 0
+
+    # --- episode ----------------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode by reference-state initialisation (note S2).
+
+        options: ``pose`` (a name of ``melacli.env.poses.POSES`` or "gait"), ``yaw`` (rad),
+        ``phase`` (gait phase in [0, 1)), ``goal`` ((x, y) in the world, m).
+        """
+        super().reset(seed=seed)
+        opts = options or {}
+        rng = self.np_random
+        m, d = self.model, self.physics.data
+        mujoco.mj_resetData(m, d)
+        init = self.spec_task.init
+        mode = opts.get("pose")
+        if mode is None:
+            if init == "mixed":
+                mode = "gait" if rng.random() < 0.5 else "fall"
+            else:
+                mode = init
+            if mode == "fall":
+                mode = poses.FALL_POSES[int(rng.integers(len(poses.FALL_POSES)))].name
+        yaw = float(opts.get("yaw", rng.uniform(-np.pi, np.pi)))
+        noise = self.cfg.init_joint_noise
+        self.phase0 = float(opts.get("phase", rng.random()))
+        if mode == "gait":
+            q = self.gait.joint_reference(self.phase0) + rng.uniform(-noise, noise, 12)
+            poses.place(self.physics, q, 0.0, 0.0, yaw)
+            v = self.cfg.gait.forward_speed
+            a = self.physics.idx.root_qvel
+            d.qvel[a : a + 2] = rot_z(yaw) @ np.array([v, 0.0])
+            d.qvel[self.physics.idx.qvel_joints] = self.gait.joint_velocity(self.phase0)
+        else:
+            if mode not in poses.POSES:
+                from melacli.errors import MelaError
+
+                raise MelaError(
+                    f"pose: '{mode}' unknown; choose gait or one of {', '.join(poses.POSES)}"
+                )
+            p = poses.POSES[mode]
+            q = p.joints + rng.uniform(-noise, noise, 12)
+            poses.place(self.physics, q, p.roll, p.pitch, yaw)
+        self.init_pose = mode
+        mujoco.mj_forward(m, d)
+        self.filter.reset(self.physics.joint_reference())
+        if "goal" in opts:
+            self.goal = np.asarray(opts["goal"], dtype=np.float64)
+        elif self.spec_task.uses_goal:
+            r = self.cfg.goal_radius * np.sqrt(rng.random())
+            ang = rng.uniform(-np.pi, np.pi)
+            self.goal = self.physics.base_pos()[:2] + r * np.array([np.cos(ang), np.sin(ang)])
+        else:
+            self.goal = self.physics.base_pos()[:2].copy()
+        self.t = 0.0
+        self.steps = 0
+        self._bad_qacc = self.physics.bad_qacc_count()
+        return self._observation(), {"pose": mode, "goal": self.goal.copy()}
+
+    @property
+    def phase(self) -> float:
+        """Gait phase in [0, 1)."""
+        return float((self.phase0 + self.t / self.gait.period) % 1.0)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        ref = robot.action_to_reference(a)
+        target = self.filter(ref) if self.cfg.filter_enabled else ref
+        d = self.physics.data
+        d.ctrl[self._acts] = reference_rate(
+            target, d.act[self._acts], self.period, self.cfg.speed_limit
+        )
+        mujoco.mj_step(self.model, d, nstep=self.n_substeps)
+        self.t += self.period
+        self.steps += 1
+        truncated = self.steps >= self.max_steps
+        if not self.physics.is_finite() or self.physics.bad_qacc_count() > self._bad_qacc:
+            info = {"diverged": True, "reward_terms": {}, "time": self.t}
+            obs = np.zeros(layout.OBS_DIM, dtype=np.float32)
+            return obs, 0.0, True, False, info
+        feet, body = self.physics.contacts()
+        inputs = self._reward_inputs(feet, body)
+        reward, terms = R.compute(inputs, self.weights)
+        terminated = False
+        if self.cfg.terminate_on_body_contact and body:
+            terminated = True
+        if self.cfg.terminate_on_tilt and self.physics.tilt() > np.deg2rad(self.cfg.max_tilt_deg):
+            terminated = True
+        info = {
+            "diverged": False,
+            "reward_terms": terms,
+            "foot_contacts": feet,
+            "body_contact": body,
+            "time": self.t,
+            "reference": target,
+        }
+        return self._observation(), reward, terminated, truncated and not terminated, info
+
+    # --- observation and reward ---------------------------------------------------------------
+    def _observation(self) -> np.ndarray:
+        p = self.physics
+        obs = np.empty(layout.OBS_DIM, dtype=np.float64)
+        F = layout.FIELDS
+        obs[F["joint_pos"]] = p.joint_pos()
+        obs[F["gravity"]] = p.gravity_in_body()
+        obs[F["ang_vel"]] = p.base_ang_vel_body()
+        obs[F["lin_vel"]] = p.lin_vel_heading()
+        obs[F["phase"]] = phase_vector(self.phase)
+        obs[F["goal"]] = rot_z(p.yaw()).T @ (self.goal - p.base_pos()[:2])
+        return (obs * self.mask).astype(np.float32)
+
+    def desired_velocity(self) -> np.ndarray:
+        """(3,) desired base velocity in the world (m/s) for the current task and state."""
+        p = self.physics
+        if self.spec_task.uses_goal:
+            delta = self.goal - p.base_pos()[:2]
+            dist = float(np.linalg.norm(delta))
+            if dist <= self.cfg.goal_reached:
+                return np.zeros(3)
+            return np.array([*(self.cfg.goal_speed * delta / dist), 0.0])
+        if self.spec_task.uses_gait:
+            return np.array([*(rot_z(p.yaw()) @ [self.cfg.gait.forward_speed, 0.0]), 0.0])
+        return np.zeros(3)
+
+    def _reward_inputs(self, feet: np.ndarray, body: bool) -> R.RewardInputs:
+        p = self.physics
+        base = p.base_pos()
+        gait = self.spec_task.uses_gait
+        goal_dir = None
+        if self.spec_task.uses_goal:
+            delta = np.array([*(self.goal - base[:2]), 0.0])
+            n = np.linalg.norm(delta)
+            world_dir = delta / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
+            from melacli.env.physics import quat_to_mat
+
+            goal_dir = quat_to_mat(p.base_quat()).T @ world_dir
+        foot = p.foot_pos()
+        return R.RewardInputs(
+            gravity_body=p.gravity_in_body(),
+            base_height=float(base[2]),
+            base_vel=p.base_lin_vel_world(),
+            base_vel_target=self.desired_velocity(),
+            joint_torque=p.joint_torque(),
+            joint_vel=p.joint_vel(),
+            joint_pos=p.joint_pos(),
+            foot_contacts=feet,
+            body_contact=body,
+            yaw_rate=p.yaw_rate_world(),
+            foot_height=p.foot_height(),
+            foot_vel=p.foot_vel_world(),
+            base_xy=base[:2],
+            foot_xy=foot[:, :2],
+            target_height=self.cfg.target_height,
+            swing_height=self.cfg.gait.swing_height,
+            joint_pos_ref=self.gait.joint_reference(self.phase) if gait else None,
+            contact_ref=self.gait.contact_reference(self.phase) if gait else None,
+            goal_dir_body=goal_dir,
+            goal_xy=self.goal if self.spec_task.uses_goal else None,
+        )
+
+    # --- rendering ----------------------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        """An RGB frame (H, W, 3) uint8 from a camera tracking the trunk."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self._height, self._width)
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+            cam.trackbodyid = self.physics.idx.trunk
+            cam.distance = 2.2
+            cam.azimuth = 135.0
+            cam.elevation = -20.0
+            self._camera = cam
+        self._renderer.update_scene(self.physics.data, camera=self._camera)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,154 @@
+"""The reward terms of table S3, one small function each, every one bounded in [0, 1].
+
+phi(x, x_hat, alpha) = exp(alpha * ||x_hat - x||^2) (note S2, eq. 3) with the alphas of table S3.
+The task reward is sum_k w_k r_k with the weights of table S4 (``EnvConfig.reward``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+# Widths of table S3.
+ALPHA = {
+    "base_pose": -2.35,
+    "base_height": -51.16,
+    "base_velocity": -18.42,
+    "joint_torque": -0.003,
+    "joint_velocity": -0.026,
+    "yaw_velocity": -7.47,
+    "joint_reference": -29.88,
+    "heading": -2.35,
+    "goal_position": -0.74,
+    "foot_clearance": -460.50,
+    "foot_placement": -18.42,
+}
+
+
+def phi(x: np.ndarray | float, x_hat: np.ndarray | float, alpha: float) -> float:
+    """Radial basis reward exp(alpha * ||x_hat - x||^2) (alpha < 0)."""
+    diff = np.asarray(x_hat, dtype=np.float64) - np.asarray(x, dtype=np.float64)
+    return float(np.exp(alpha * float(np.sum(diff * diff))))
+
+
+@dataclass
+class RewardInputs:
+    """Everything the reward terms read at one policy step (SI units, world frame unless said)."""
+
+    gravity_body: np.ndarray  # (3,)
+    base_height: float
+    base_vel: np.ndarray  # (3,) world
+    base_vel_target: np.ndarray  # (3,) world
+    joint_torque: np.ndarray  # (12,) Nm
+    joint_vel: np.ndarray  # (12,) rad/s
+    joint_pos: np.ndarray  # (12,) rad
+    foot_contacts: np.ndarray  # (4,) bool
+    body_contact: bool
+    yaw_rate: float  # rad/s, world z
+    foot_height: np.ndarray  # (4,) m, soles above ground
+    foot_vel: np.ndarray  # (4, 2) m/s, horizontal
+    base_xy: np.ndarray  # (2,)
+    foot_xy: np.ndarray  # (4, 2)
+    target_height: float
+    swing_height: float
+    joint_pos_ref: np.ndarray | None = None  # (12,) reference gait
+    contact_ref: np.ndarray | None = None  # (4,) bool
+    goal_dir_body: np.ndarray | None = None  # (3,) unit vector base -> goal, body frame
+    goal_xy: np.ndarray | None = None  # (2,)
+
+
+def base_pose(s: RewardInputs) -> float:
+    return phi(s.gravity_body, [0.0, 0.0, -1.0], ALPHA["base_pose"])
+
+
+def base_height(s: RewardInputs) -> float:
+    return phi(s.base_height, s.target_height, ALPHA["base_height"])
+
+
+def base_velocity(s: RewardInputs) -> float:
+    return phi(s.base_vel, s.base_vel_target, ALPHA["base_velocity"])
+
+
+def joint_torque(s: RewardInputs) -> float:
+    return phi(s.joint_torque, 0.0, ALPHA["joint_torque"])
+
+
+def joint_velocity(s: RewardInputs) -> float:
+    return phi(s.joint_vel, 0.0, ALPHA["joint_velocity"])
+
+
+def foot_contact(s: RewardInputs) -> float:
+    """Share of the four feet touching the ground (1 each foot in contact)."""
+    return float(np.mean(s.foot_contacts))
+
+
+def body_contact(s: RewardInputs) -> float:
+    """0 when any non-foot part of the robot touches the ground, else 1."""
+    return 0.0 if s.body_contact else 1.0
+
+
+def yaw_velocity(s: RewardInputs) -> float:
+    return phi(s.yaw_rate, 0.0, ALPHA["yaw_velocity"])
+
+
+def foot_clearance(s: RewardInputs) -> float:
+    """Swing and stance: phi(1/4 sum_n (h_n - h_hat) v_n, 0): fast feet high, low feet still."""
+    prod = (s.foot_height - s.swing_height)[:, None] * s.foot_vel
+    return phi(prod.mean(axis=0), 0.0, ALPHA["foot_clearance"])
+
+
+def joint_reference(s: RewardInputs) -> float:
+    if s.joint_pos_ref is None:
+        return 0.0
+    return phi(s.joint_pos, s.joint_pos_ref, ALPHA["joint_reference"])
+
+
+def contact_reference(s: RewardInputs) -> float:
+    """Share of feet whose contact matches the reference gait's."""
+    if s.contact_ref is None:
+        return 0.0
+    return float(np.mean(s.foot_contacts == s.contact_ref))
+
+
+def foot_placement(s: RewardInputs) -> float:
+    return phi(s.foot_xy.mean(axis=0), s.base_xy, ALPHA["foot_placement"])
+
+
+def heading(s: RewardInputs) -> float:
+    if s.goal_dir_body is None:
+        return 0.0
+    return phi(s.goal_dir_body, [1.0, 0.0, 0.0], ALPHA["heading"])
+
+
+def goal_position(s: RewardInputs) -> float:
+    if s.goal_xy is None:
+        return 0.0
+    return phi(s.goal_xy, s.base_xy, ALPHA["goal_position"])
+
+
+TERMS: dict[str, Callable[[RewardInputs], float]] = {
+    "base_pose": base_pose,
+    "base_height": base_height,
+    "base_velocity": base_velocity,
+    "joint_torque": joint_torque,
+    "joint_velocity": joint_velocity,
+    "foot_contact": foot_contact,
+    "body_contact": body_contact,
+    "yaw_velocity": yaw_velocity,
+    "foot_clearance": foot_clearance,
+    "joint_reference": joint_reference,
+    "contact_reference": contact_reference,
+    "foot_placement": foot_placement,
+    "heading": heading,
+    "goal_position": goal_position,
+}
+"""Every reward term by name (the names of ``RewardWeights``)."""
+
+
+def compute(s: RewardInputs, weights: dict[str, float]) -> tuple[float, dict[str, float]]:
+    """Weighted reward and the unweighted value of every term with a non-zero weight."""
+    terms = {name: TERMS[name](s) for name, w in weights.items() if w != 0.0}
+    total = float(sum(weights[n] * v for n, v in terms.items()))
+    return total, terms

@@ -1,0 +1,79 @@
+"""Plain fully connected blocks: the stage-1 expert policy network and the log-std squash.
+
+The expert network is the paper's 2x256 ReLU MLP (Fig. 6A). Its last layer outputs
+``2 * act_dim`` numbers: the pre-tanh mean of the Gaussian and a raw log-std, which
+:func:`squash_log_std` maps smoothly into ``[log_std_min, log_std_max]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+LOG_STD_MIN = math.log(0.2)
+"""Lower bound of the policy log-std (authors' logs: sigma in [0.2, 0.5])."""
+LOG_STD_MAX = math.log(0.5)
+"""Upper bound of the policy log-std; also the initial value (authors' logs)."""
+LOG_STD_INIT_MARGIN = 0.02
+"""Initial log-std sits this fraction of the bound range below ``log_std_max``."""
+
+
+def squash_log_std(raw: torch.Tensor, log_std_min: float, log_std_max: float) -> torch.Tensor:
+    """Map a raw network output (any real) smoothly into ``[log_std_min, log_std_max]``.
+
+    ``log_std = min + (max - min) * sigmoid(raw)``; shape is kept, e.g. (B, act_dim).
+    """
+    return log_std_min + (log_std_max - log_std_min) * torch.sigmoid(raw)
+
+
+def raw_log_std_init(log_std_min: float, log_std_max: float) -> float:
+    """The raw output whose squash is ``LOG_STD_INIT_MARGIN`` of the range below the maximum."""
+    frac = 1.0 - LOG_STD_INIT_MARGIN
+    return math.log(frac / (1.0 - frac))
+
+
+class MLP(nn.Module):
+    """ReLU multi-layer perceptron ``in_dim -> hidden... -> out_dim`` (linear output).
+
+    Shapes: ``forward(x: (B, in_dim)) -> (B, out_dim)``.
+    """
+
+    def __init__(self, in_dim: int, hidden: tuple[int, ...], out_dim: int) -> None:
+        super().__init__()
+        sizes = (in_dim, *hidden, out_dim)
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.in_dim = in_dim
+        self.out_dim = out_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = torch.relu(x)
+        return x
+
+
+class ExpertMLP(MLP):
+    """One expert policy network (paper Fig. 6A): ``in_dim -> 2x256 ReLU -> 2 * act_dim``.
+
+    The output is ``[mean_pre_tanh (act_dim), raw_log_std (act_dim)]``; the raw log-std bias
+    starts near ``log_std_max`` after the squash (initial sigma about 0.5).
+    """
+
+    def __init__(
+        self,
+        in_dim: int,
+        act_dim: int,
+        hidden: tuple[int, ...] = (256, 256),
+        log_std_min: float = LOG_STD_MIN,
+        log_std_max: float = LOG_STD_MAX,
+    ) -> None:
+        super().__init__(in_dim, hidden, 2 * act_dim)
+        self.act_dim = act_dim
+        self.hidden = tuple(hidden)
+        last = self.layers[-1]
+        assert isinstance(last, nn.Linear)
+        with torch.no_grad():
+            last.bias[act_dim:].fill_(raw_log_std_init(log_std_min, log_std_max))

@@ -1,0 +1,128 @@
+"""The replay buffer: preallocated numpy arrays, circular, with its own seeded RNG.
+
+Stored per transition: ``obs`` (obs_dim,) float32, ``action`` (act_dim,) float32 in [-1, 1],
+``reward`` float32, ``next_obs`` (obs_dim,) float32 and ``done`` float32 (1 only on a true
+termination; a time-limit truncation is stored with done = 0 so its value is bootstrapped).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from melacli.env import layout
+
+FIELDS = ("obs", "action", "reward", "next_obs", "done")
+
+
+class ReplayBuffer:
+    """Fixed-capacity circular buffer; once full, the oldest transitions are overwritten.
+
+    ``sample(batch_size)`` draws uniformly (with replacement) from the filled part and returns
+    tensors on ``device``: obs (B, obs_dim), action (B, act_dim), reward (B,), next_obs
+    (B, obs_dim), done (B,).
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        obs_dim: int = layout.OBS_DIM,
+        act_dim: int = layout.ACT_DIM,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+    ) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self.capacity = int(capacity)
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        self.device = torch.device(device)
+        self.rng = np.random.default_rng(seed)
+        self.data: dict[str, np.ndarray] = {
+            "obs": np.zeros((capacity, obs_dim), np.float32),
+            "action": np.zeros((capacity, act_dim), np.float32),
+            "reward": np.zeros(capacity, np.float32),
+            "next_obs": np.zeros((capacity, obs_dim), np.float32),
+            "done": np.zeros(capacity, np.float32),
+        }
+        self.ptr = 0
+        self.size = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add_batch(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        next_obs: np.ndarray,
+        done: np.ndarray,
+    ) -> None:
+        """Append K transitions: obs (K, obs_dim), action (K, act_dim), reward (K,),
+        next_obs (K, obs_dim), done (K,) (bool or float; true terminations only)."""
+        values = {
+            "obs": np.asarray(obs, np.float32).reshape(-1, self.obs_dim),
+            "action": np.asarray(action, np.float32).reshape(-1, self.act_dim),
+            "reward": np.asarray(reward, np.float32).reshape(-1),
+            "next_obs": np.asarray(next_obs, np.float32).reshape(-1, self.obs_dim),
+            "done": np.asarray(done, np.float32).reshape(-1),
+        }
+        k = values["obs"].shape[0]
+        for name, v in values.items():
+            if v.shape[0] != k:
+                raise ValueError(f"add_batch: {name} has {v.shape[0]} rows, obs has {k}")
+        if k > self.capacity:  # only the newest `capacity` survive
+            values = {n: v[-self.capacity :] for n, v in values.items()}
+            self.ptr = (self.ptr + k - self.capacity) % self.capacity
+            k = self.capacity
+        idx = (self.ptr + np.arange(k)) % self.capacity
+        for name, v in values.items():
+            self.data[name][idx] = v
+        self.ptr = int((self.ptr + k) % self.capacity)
+        self.size = int(min(self.size + k, self.capacity))
+
+    def add(self, obs, action, reward, next_obs, done) -> None:
+        """Append one transition (unbatched arrays)."""
+        self.add_batch(obs[None], action[None], np.array([reward]), next_obs[None], [done])
+
+    def sample_indices(self, batch_size: int) -> np.ndarray:
+        """Uniform indices (batch_size,) into the filled part."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        return self.rng.integers(0, self.size, size=batch_size)
+
+    def sample(self, batch_size: int) -> dict[str, torch.Tensor]:
+        """A uniform batch as a dict of float32 tensors on ``device`` (see class docstring)."""
+        idx = self.sample_indices(batch_size)
+        return {
+            name: torch.from_numpy(arr[idx]).to(self.device, non_blocking=True)
+            for name, arr in self.data.items()
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """Filled arrays, write pointer and RNG state (numpy arrays; np.savez-friendly)."""
+        return {
+            "capacity": self.capacity,
+            "ptr": self.ptr,
+            "size": self.size,
+            "rng": self.rng.bit_generator.state,
+            **{name: arr[: self.size].copy() for name, arr in self.data.items()},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` output into a buffer of the same capacity and shapes."""
+        if int(state["capacity"]) != self.capacity:
+            raise ValueError(f"replay capacity {state['capacity']} != {self.capacity}")
+        size = int(state["size"])
+        for name in FIELDS:
+            arr = np.asarray(state[name], np.float32)
+            if arr.shape[1:] != self.data[name].shape[1:] or arr.shape[0] != size:
+                raise ValueError(f"replay field {name}: shape {arr.shape} does not fit")
+            self.data[name][:size] = arr
+            self.data[name][size:] = 0
+        self.ptr = int(state["ptr"])
+        self.size = size
+        self.rng.bit_generator.state = state["rng"]

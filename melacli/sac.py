@@ -1,0 +1,377 @@
+"""Soft Actor-Critic with the MELA smoothing loss (paper note S2, eq. 1; table S7).
+
+Reads top to bottom: the config, the tanh-Gaussian policy's sample and log-prob, the three losses
+(:func:`critic_loss`, :func:`actor_loss` with :func:`smoothing_loss`, :func:`alpha_loss`), then
+:class:`SAC`, which owns the twin critics, their targets, the optimisers and the temperature, and
+performs one :meth:`SAC.update` on a batch from :class:`melacli.replay.ReplayBuffer`.
+
+Batches are dicts of tensors: ``obs`` (B, obs_dim), ``action`` (B, act_dim) in [-1, 1],
+``reward`` (B,), ``next_obs`` (B, obs_dim), ``done`` (B,) = 1.0 only on a *true* termination
+(a time-limit truncation is stored with done = 0, so its value is bootstrapped).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from pydantic import Field
+
+from melacli.config import StrictModel
+from melacli.env import layout
+from melacli.errors import MelaError
+from melacli.nets import Actor, TwinQ
+from melacli.robot import ACTION_HIGH, ACTION_LOW
+
+
+class SACConfig(StrictModel):
+    """SAC hyper-parameters (table S7 and the first author's logs)."""
+
+    lr: float = Field(3e-4, gt=0, le=1.0, description="Adam learning rate (all networks)")
+    weight_decay: float = Field(
+        1e-6, ge=0, le=1.0, description="Adam L2 weight decay on actor and critic weights"
+    )
+    gamma: float = Field(0.987, gt=0, lt=1, description="discount factor per 25 Hz policy step")
+    tau: float = Field(0.001, gt=0, le=1, description="soft target update rate (Polyak)")
+    batch_size: int = Field(128, ge=1, le=1 << 17, description="samples per gradient update")
+    buffer_size: int = Field(1_000_000, ge=1, description="replay buffer capacity (transitions)")
+    warmup: int = Field(
+        10_000, ge=0, description="transitions collected with random actions before updates"
+    )
+    log_std_min: float = Field(
+        math.log(0.2), ge=-20, le=2, description="lower bound of the policy log-std (ln 0.2)"
+    )
+    log_std_max: float = Field(
+        math.log(0.5), ge=-20, le=2, description="upper bound of the policy log-std (ln 0.5)"
+    )
+    smoothing_coef: float = Field(
+        2.0, ge=0, description="weight of the smoothing loss J = ||mu(s) - q||_2 (eq. 1); 0 = off"
+    )
+    init_alpha: float = Field(0.1, gt=0, le=100, description="initial entropy temperature")
+    target_entropy: float | None = Field(
+        None, description="entropy target of the temperature loss; None = -act_dim"
+    )
+    updates_per_step: float = Field(
+        1.0, gt=0, le=64, description="gradient updates per environment step (UTD, may be < 1)"
+    )
+    actor_hidden: tuple[int, ...] = Field(
+        (256, 256), min_length=1, description="expert network hidden sizes"
+    )
+    gate_hidden: tuple[int, ...] = Field(
+        (128, 128), min_length=1, description="gating network hidden sizes"
+    )
+    critic_hidden: tuple[int, ...] = Field(
+        (256, 256), min_length=1, description="hidden sizes of each Q network"
+    )
+    autocast_bf16: bool = Field(
+        False, description="run forward/backward under bf16 autocast (fp32 master weights)"
+    )
+    fused_adam: bool = Field(True, description="use the fused Adam kernel where available")
+    device: str = Field("cpu", description="torch device: cpu or cuda[:N]")
+
+
+# --------------------------------------------------------------------------------------------
+# The tanh-squashed Gaussian policy
+# --------------------------------------------------------------------------------------------
+
+
+def tanh_gaussian_log_prob(u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor):
+    """log pi(a|s) of ``a = tanh(u)``, ``u ~ N(mean, exp(log_std)^2)``, summed over actions.
+
+    Change of variables: ``log pi(a) = log N(u) - sum log(1 - tanh(u)^2)``, with the stable form
+    ``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``. Shapes: (B, A) each -> (B,).
+    """
+    z = (u - mean) * torch.exp(-log_std)
+    log_normal = -0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+    log_det = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+    return (log_normal - log_det).sum(-1)
+
+
+def sample_action(
+    mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Reparameterised sample ``a = tanh(mean + std * eps)`` and its log-prob: (B, A), (B,)."""
+    eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+    u = mean + torch.exp(log_std) * eps
+    return torch.tanh(u), tanh_gaussian_log_prob(u, mean, log_std)
+
+
+# --------------------------------------------------------------------------------------------
+# Losses
+# --------------------------------------------------------------------------------------------
+
+
+def critic_loss(q1: torch.Tensor, q2: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Soft Bellman residual of both Q networks: ``mse(q1, y) + mse(q2, y)``; (B,) -> scalar.
+
+    ``y = r + gamma (1 - done) (min_j Q'_j(s', a') - alpha log pi(a'|s'))``, ``a' ~ pi(s')``.
+    """
+    return F.mse_loss(q1, target) + F.mse_loss(q2, target)
+
+
+def smoothing_loss(mean_action: torch.Tensor, joint_pos: torch.Tensor, low, high) -> torch.Tensor:
+    """Paper eq. 1: ``J = ||mu(s) - q||_2``, averaged over the batch.
+
+    ``mean_action`` (B, A) is the deterministic action ``tanh(mean)`` in [-1, 1]; it is mapped to
+    joint references (rad) by ``low + (a + 1) / 2 * (high - low)`` and compared with the measured
+    joint positions ``joint_pos`` (B, A) (rad). Returns a scalar (rad).
+    """
+    reference = low + (mean_action + 1.0) * 0.5 * (high - low)
+    return torch.linalg.vector_norm(reference - joint_pos, ord=2, dim=-1).mean()
+
+
+def actor_loss(
+    log_prob: torch.Tensor, q_min: torch.Tensor, alpha: torch.Tensor, smoothing: torch.Tensor, coef
+) -> torch.Tensor:
+    """SAC policy loss ``E[alpha log pi(a|s) - min_j Q_j(s, a)]`` plus ``coef * J_smoothing``.
+
+    The smoothing term (eq. 1) is back-propagated directly into the actor, not put in the reward.
+    """
+    return (alpha * log_prob - q_min).mean() + coef * smoothing
+
+
+def alpha_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float):
+    """Automatic temperature (note S2, eq. 2): ``-E[log_alpha (log pi(a|s) + H_target)]``."""
+    return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
+
+
+# --------------------------------------------------------------------------------------------
+# The agent
+# --------------------------------------------------------------------------------------------
+
+
+def resolve_device(name: str) -> torch.device:
+    """``cpu`` or ``cuda[:N]``; a CUDA request without CUDA raises :class:`MelaError`."""
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise MelaError(f"sac.device: '{name}' is not a torch device; use cpu or cuda") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise MelaError(
+            f"sac.device: '{name}' requested but CUDA is not available in this torch build "
+            f'({torch.__version__}); use --set sac.device="cpu"'
+        )
+    if device.type not in ("cpu", "cuda"):
+        raise MelaError(f"sac.device: '{name}' is not supported; use cpu or cuda")
+    return device
+
+
+def _adam(params, cfg: SACConfig, device: torch.device, weight_decay: float):
+    kwargs: dict[str, Any] = {"lr": cfg.lr, "weight_decay": weight_decay}
+    if cfg.fused_adam:
+        kwargs["fused"] = True
+    else:
+        kwargs["foreach"] = device.type != "cpu"  # plain for-loop Adam on CPU: the baseline
+    return torch.optim.Adam(params, **kwargs)
+
+
+class SAC:
+    """Soft Actor-Critic around any :class:`melacli.nets.Actor` (expert, MELA or MoE).
+
+    ``action_low`` / ``action_high`` (rad) and ``joint_pos_slice`` (where the measured joint
+    positions sit in the observation) define the smoothing loss; they default to the robot's.
+    Pass ``joint_pos_slice=None`` (or ``smoothing_coef = 0``) to switch the term off.
+    """
+
+    def __init__(
+        self,
+        cfg: SACConfig,
+        actor: Actor,
+        obs_dim: int = layout.OBS_DIM,
+        act_dim: int = layout.ACT_DIM,
+        device: str | None = None,
+        seed: int = 0,
+        action_low: np.ndarray | None = ACTION_LOW,
+        action_high: np.ndarray | None = ACTION_HIGH,
+        joint_pos_slice: slice | None = layout.JOINT_POS_SLICE,
+    ) -> None:
+        self.cfg = cfg
+        self.device = resolve_device(device if device is not None else cfg.device)
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        if actor.act_dim != act_dim:
+            raise ValueError(f"actor outputs {actor.act_dim} actions, SAC expects {act_dim}")
+        self.actor = actor.to(self.device)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            self.critic = TwinQ(obs_dim, act_dim, tuple(cfg.critic_hidden)).to(self.device)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.log_alpha = torch.tensor(
+            math.log(cfg.init_alpha), device=self.device, requires_grad=True
+        )
+        self.target_entropy = (
+            float(-act_dim) if cfg.target_entropy is None else float(cfg.target_entropy)
+        )
+        self.actor_opt = _adam(self.actor.parameters(), cfg, self.device, cfg.weight_decay)
+        self.critic_opt = _adam(self.critic.parameters(), cfg, self.device, cfg.weight_decay)
+        self.alpha_opt = _adam([self.log_alpha], cfg, self.device, 0.0)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(seed)
+        self.smoothing_on = cfg.smoothing_coef > 0 and joint_pos_slice is not None
+        self.joint_pos_slice = joint_pos_slice
+        if self.smoothing_on:
+            if action_low is None or action_high is None:
+                raise ValueError("smoothing loss needs action_low and action_high")
+            self.action_low = torch.as_tensor(action_low, dtype=torch.float32, device=self.device)
+            self.action_high = torch.as_tensor(action_high, dtype=torch.float32, device=self.device)
+        self.n_updates = 0
+        self._update_credit = 0.0
+        self._critic_params = list(self.critic.parameters())
+        self._target_params = list(self.critic_target.parameters())
+
+    # ---------------------------------------------------------------------------- helpers
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.detach().exp()
+
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        if self.cfg.autocast_bf16:
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def _policy(self, obs: torch.Tensor):
+        """Actor forward (autocast if on) -> fp32 (action, log_prob, mean_action, gate)."""
+        with self._autocast():
+            mean, log_std, gate = self.actor(obs)
+        mean, log_std = mean.float(), log_std.float()
+        action, log_prob = sample_action(mean, log_std, self.generator)
+        return action, log_prob, mean, gate
+
+    def _q(self, critic: TwinQ, obs: torch.Tensor, action: torch.Tensor):
+        with self._autocast():
+            q1, q2 = critic(obs, action)
+        return q1.float(), q2.float()
+
+    @contextlib.contextmanager
+    def _frozen_critic(self) -> Iterator[None]:
+        """Skip critic weight gradients while the actor loss back-propagates through Q."""
+        for p in self._critic_params:
+            p.requires_grad_(False)
+        try:
+            yield
+        finally:
+            for p in self._critic_params:
+                p.requires_grad_(True)
+
+    def num_updates_for(self, env_steps: int) -> int:
+        """Updates owed for ``env_steps`` new transitions at ``updates_per_step`` (carries)."""
+        self._update_credit += env_steps * self.cfg.updates_per_step
+        n = int(self._update_credit)
+        self._update_credit -= n
+        return n
+
+    # ---------------------------------------------------------------------------- acting
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Actions in [-1, 1] for ``obs`` (B, obs_dim) or (obs_dim,); same leading shape out."""
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        single = x.dim() == 1
+        if single:
+            x = x.unsqueeze(0)
+        mean, log_std, _ = self.actor(x)
+        if deterministic:
+            a = torch.tanh(mean)
+        else:
+            a, _ = sample_action(mean, log_std, self.generator)
+        out = a.cpu().numpy().astype(np.float32)
+        return out[0] if single else out
+
+    # ---------------------------------------------------------------------------- learning
+
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """One SAC update: critics, actor (with smoothing), temperature, target critics."""
+        obs, action, next_obs = batch["obs"], batch["action"], batch["next_obs"]
+        reward, done = batch["reward"], batch["done"]
+        alpha = self.alpha
+
+        # critics: soft Bellman target from the target networks (note S2, eq. 2)
+        with torch.no_grad():
+            next_action, next_log_prob, _, _ = self._policy(next_obs)
+            tq1, tq2 = self._q(self.critic_target, next_obs, next_action)
+            soft_value = torch.min(tq1, tq2) - alpha * next_log_prob
+            target = reward + self.cfg.gamma * (1.0 - done) * soft_value
+        q1, q2 = self._q(self.critic, obs, action)
+        loss_q = critic_loss(q1, q2, target)
+        self.critic_opt.zero_grad(set_to_none=True)
+        loss_q.backward()
+        self.critic_opt.step()
+
+        # actor: maximise min-Q plus entropy, minus the smoothing loss (eq. 1)
+        new_action, log_prob, mean, gate = self._policy(obs)
+        with self._frozen_critic():
+            pq1, pq2 = self._q(self.critic, obs, new_action)
+        if self.smoothing_on:
+            assert self.joint_pos_slice is not None
+            loss_s = smoothing_loss(
+                torch.tanh(mean), obs[:, self.joint_pos_slice], self.action_low, self.action_high
+            )
+        else:
+            loss_s = torch.zeros((), device=self.device)
+        loss_pi = actor_loss(log_prob, torch.min(pq1, pq2), alpha, loss_s, self.cfg.smoothing_coef)
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss_pi.backward()
+        self.actor_opt.step()
+
+        # temperature
+        loss_a = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
+        self.alpha_opt.zero_grad(set_to_none=True)
+        loss_a.backward()
+        self.alpha_opt.step()
+
+        # target critics: theta' <- (1 - tau) theta' + tau theta
+        with torch.no_grad():
+            torch._foreach_lerp_(self._target_params, self._critic_params, self.cfg.tau)
+        self.n_updates += 1
+
+        metrics = {
+            "loss/critic": loss_q.detach(),
+            "loss/actor": loss_pi.detach(),
+            "loss/smoothing": loss_s.detach(),
+            "loss/alpha": loss_a.detach(),
+            "alpha": self.alpha,
+            "entropy": -log_prob.detach().mean(),
+            "q/mean": q1.detach().mean(),
+        }
+        if gate is not None:
+            metrics["gate/max_mean"] = gate.detach().float().max(-1).values.mean()
+        values = torch.stack([v.float() for v in metrics.values()]).cpu().tolist()
+        return dict(zip(metrics, values))
+
+    # ---------------------------------------------------------------------------- state
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue the run exactly (networks, optimisers, temperature, RNG)."""
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "alpha_opt": self.alpha_opt.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "generator": self.generator.get_state(),
+            "n_updates": self.n_updates,
+            "update_credit": self._update_credit,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` output (same architecture and config)."""
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.alpha_opt.load_state_dict(state["alpha_opt"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.generator.set_state(state["generator"].cpu())
+        self.n_updates = int(state["n_updates"])
+        self._update_credit = float(state["update_credit"])
