@@ -1,0 +1,187 @@
+"""The ``mela`` command line: each command declares its options and calls one runner.
+
+Heavy libraries (torch, mujoco) are imported inside the commands so ``mela --help`` is instant.
+User errors (MelaError) print one line per problem and exit non-zero, without a traceback.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from melacli import __version__
+from melacli.console import console, error, table
+from melacli.errors import MelaError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+app = typer.Typer(
+    name="mela",
+    help="MELA: multi-expert learning of adaptive legged locomotion on MuJoCo.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+presets_app = typer.Typer(help="List and show configuration presets.", no_args_is_help=True)
+env_app = typer.Typer(
+    help="The robot environments: list them, watch a rollout.", no_args_is_help=True
+)
+bench_app = typer.Typer(help="Speed benchmarks (ratios measured in one run).", no_args_is_help=True)
+app.add_typer(presets_app, name="presets")
+app.add_typer(env_app, name="env")
+app.add_typer(bench_app, name="bench")
+
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override a config value: dotted.key=value (repeatable)."),
+]
+
+
+def user_errors(fn: F) -> F:
+    """Turn MelaError into a one-line message and a non-zero exit."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except MelaError as e:
+            error(str(e))
+            raise typer.Exit(e.exit_code) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def _version(value: bool) -> None:
+    if value:
+        console.print(f"mela {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+    ] = False,
+) -> None:
+    """MELA on MuJoCo: pretrain experts, co-train them with a gate, evaluate, export, analyse."""
+
+
+# ---------------------------------------------------------------------------------------- presets
+@presets_app.command("list")
+@user_errors
+def presets_list() -> None:
+    """List every preset as stage/name with its description."""
+    from melacli.config import list_presets, preset_description
+
+    rows = [(k, preset_description(p)) for k, p in list_presets().items()]
+    console.print(table("presets", ["preset", "description"], rows))
+
+
+@presets_app.command("show")
+@user_errors
+def presets_show(
+    name: Annotated[
+        str, typer.Argument(help="stage/name (e.g. fall-recovery/quick) or a .toml path")
+    ],
+    stage: Annotated[
+        str | None, typer.Option(help="stage, when NAME is a path or a bare name")
+    ] = None,
+    set_: SetOpt = None,
+) -> None:
+    """Show a preset's resolved values (defaults filled in) with their descriptions."""
+    from melacli.config import describe_model, resolve_preset
+    from melacli.runconfig import STAGES, load_run_config
+
+    if stage is None:
+        if "/" in name and not name.endswith(".toml"):
+            stage, name = name.split("/", 1)
+        else:
+            raise MelaError(f"--stage: needed for '{name}'; one of {', '.join(STAGES)}")
+    if stage not in STAGES:
+        raise MelaError(f"--stage: '{stage}' unknown; choose one of {', '.join(STAGES)}")
+    path = resolve_preset(name, stage)
+    cfg = load_run_config(stage, str(path), set_ or [])
+    rows = describe_model(cfg)
+    console.print(
+        table(f"{stage}/{Path(path).stem} ({path})", ["key", "value", "description"], rows)
+    )
+
+
+# --------------------------------------------------------------------------------------------- env
+@env_app.command("list")
+@user_errors
+def env_list() -> None:
+    """The tasks with their gymnasium ids, observation and action layouts."""
+    from melacli import robot
+    from melacli.env import layout
+    from melacli.env.tasks import TABLE_S4, TASKS
+
+    rows = []
+    for name, spec in TASKS.items():
+        terms = ", ".join(k for k, v in TABLE_S4[name].items() if v)
+        rows.append((name, spec.env_id, ", ".join(spec.obs_fields), spec.init, terms))
+    console.print(
+        table("tasks", ["task", "gymnasium id", "observes", "starts", "reward terms"], rows)
+    )
+    obs_rows = [(f, f"{s.start}:{s.stop}") for f, s in layout.FIELDS.items()]
+    console.print(table(f"observation ({layout.OBS_DIM} floats)", ["field", "slice"], obs_rows))
+    act_rows = [
+        (i, n, float(lo), float(hi))
+        for i, (n, lo, hi) in enumerate(zip(robot.JOINT_NAMES, robot.ACTION_LOW, robot.ACTION_HIGH))
+    ]
+    console.print(
+        table("action: [-1, 1] -> joint reference (rad)", ["#", "joint", "low", "high"], act_rows)
+    )
+
+
+@env_app.command("watch")
+@user_errors
+def env_watch(
+    task: Annotated[str, typer.Argument(help="fall-recovery | trotting | target-following")],
+    actions: Annotated[
+        str, typer.Option(help="stand | reference-gait | random | zero | a .npy file (T, 12)")
+    ] = "reference-gait",
+    out: Annotated[Path, typer.Option(help="video file (.mp4 or .gif)")] = Path("rollout.mp4"),
+    seconds: Annotated[float, typer.Option(min=0.04, help="episode length (s)")] = 5.0,
+    seed: Annotated[int, typer.Option(help="seed of the reset and random actions")] = 0,
+    pose: Annotated[
+        str | None, typer.Option(help="initial pose (gait or a fall pose name)")
+    ] = None,
+    width: Annotated[int, typer.Option(min=64, max=1920)] = 320,
+    height: Annotated[int, typer.Option(min=64, max=1080)] = 240,
+    set_: SetOpt = None,
+) -> None:
+    """Roll out a scripted or given action sequence and write a video, headless."""
+    from melacli.config import apply_overrides
+    from melacli.render import ensure_headless_gl, write_video
+
+    ensure_headless_gl()
+    from melacli.env.tasks import get_task
+    from melacli.watch import rollout
+
+    get_task(task)
+    env_over = apply_overrides({}, set_ or [])
+    env_over = env_over.get("env", env_over)
+    from pydantic import ValidationError
+
+    from melacli.config import format_validation_error
+
+    try:
+        res = rollout(task, actions, seconds, seed, pose, env_over, True, width, height)
+    except ValidationError as e:
+        raise MelaError(format_validation_error(e, prefix="env")) from None
+    path = write_video(out, res["frames"], res["fps"])
+    console.print(
+        f"{task}: {res['steps']} steps from '{res['pose']}' ({res['end']}), "
+        f"mean reward {res['rewards'].mean():.3f}, final height {res['heights'][-1]:.3f} m"
+    )
+    console.print(table("mean reward terms", ["term", "value"], sorted(res["terms"].items())))
+    console.print(f"wrote {path}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

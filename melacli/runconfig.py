@@ -1,0 +1,72 @@
+"""The resolved configuration of a run: environment + learner + loop settings.
+
+``PretrainConfig`` (stage 1) and ``CotrainConfig`` (stage 2) are what presets in
+``presets/<stage>/*.toml`` fill in and what every run folder stores as ``config.json``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import Field
+
+from melacli.config import StrictModel, build_config
+from melacli.env.config import EnvConfig
+from melacli.env.tasks import default_env_config_dict
+from melacli.sac import SACConfig
+
+STAGES = ("fall-recovery", "trotting", "cotrain")
+
+
+class TrainConfig(StrictModel):
+    """The sample-collection and bookkeeping loop."""
+
+    total_samples: int = Field(1_250_000, ge=1, description="environment samples to collect")
+    n_envs: int = Field(4, ge=1, le=1024, description="environments stepped together")
+    n_threads: int = Field(2, ge=1, le=256, description="threads stepping the environments")
+    epoch_samples: int = Field(
+        5000, ge=1, description="samples per 'episode' of the paper's curves"
+    )
+    eval_every: int = Field(50_000, ge=1, description="evaluate every this many samples")
+    eval_episodes: int = Field(9, ge=1, description="deterministic episodes per evaluation")
+    checkpoint_every: int = Field(50_000, ge=1, description="checkpoint every this many samples")
+    log_every: int = Field(5000, ge=1, description="write a metrics row every this many samples")
+    seed: int = Field(0, ge=0, description="seed of environments, networks and replay")
+    torch_threads: int = Field(2, ge=1, le=256, description="torch intra-op threads")
+
+
+class PretrainConfig(StrictModel):
+    """Stage 1: one expert trained by SAC on one task."""
+
+    env: EnvConfig
+    sac: SACConfig = Field(default_factory=SACConfig)
+    train: TrainConfig = Field(default_factory=TrainConfig)
+
+
+class CotrainConfig(StrictModel):
+    """Stage 2: N experts initialised from the two stage-1 experts, co-trained with a gate."""
+
+    env: EnvConfig
+    sac: SACConfig = Field(default_factory=SACConfig)
+    train: TrainConfig = Field(default_factory=lambda: TrainConfig(total_samples=3_000_000))
+    architecture: Literal["mela", "moe"] = Field("mela", description="blend parameters or outputs")
+    experts: int = Field(8, ge=2, le=64, description="number of experts N (even: half from each)")
+
+
+def stage_task(stage: str) -> str:
+    """The environment task of a stage."""
+    return "target-following" if stage == "cotrain" else stage
+
+
+def load_run_config(
+    stage: str, preset: str | None = "paper", overrides: list[str] | None = None
+) -> PretrainConfig | CotrainConfig:
+    """Resolve ``stage`` defaults <- preset <- ``--set`` overrides into a validated config."""
+    base: dict[str, Any] = {"env": default_env_config_dict(stage_task(stage))}
+    model = CotrainConfig if stage == "cotrain" else PretrainConfig
+    cfg = build_config(model, preset, overrides, stage=stage, base=base)
+    if cfg.env.task != stage_task(stage):
+        from melacli.errors import MelaError
+
+        raise MelaError(f"env.task: must be '{stage_task(stage)}' for {stage}")
+    return cfg
