@@ -243,6 +243,41 @@ class LocomotionEnv(gym.Env):
             goal_xy=self.goal if self.spec_task.uses_goal else None,
         )
 
+    # --- exact save / restore (resumable training) -------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """Everything needed to continue this episode exactly (physics, filter, clock, RNG)."""
+        m, d = self.model, self.physics.data
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        phys = np.empty(mujoco.mj_stateSize(m, spec))
+        mujoco.mj_getState(m, d, phys, spec)
+        fx, fy = self.filter.state()
+        return {
+            "physics": phys,
+            "filter_x": fx,
+            "filter_y": fy,
+            "t": self.t,
+            "steps": self.steps,
+            "phase0": self.phase0,
+            "goal": self.goal.copy(),
+            "init_pose": self.init_pose,
+            "rng": self.np_random.bit_generator.state,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`get_state` snapshot."""
+        m, d = self.model, self.physics.data
+        mujoco.mj_setState(m, d, np.asarray(state["physics"]), mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(m, d)
+        self.filter._x = np.array(state["filter_x"])
+        self.filter._y = np.array(state["filter_y"])
+        self.t = float(state["t"])
+        self.steps = int(state["steps"])
+        self.phase0 = float(state["phase0"])
+        self.goal = np.array(state["goal"])
+        self.init_pose = str(state["init_pose"])
+        self.np_random.bit_generator.state = state["rng"]
+        self._bad_qacc = self.physics.bad_qacc_count()
+
     # --- rendering ----------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:
         """An RGB frame (H, W, 3) uint8 from a camera tracking the trunk."""

@@ -1,0 +1,109 @@
+"""Metrics: a CSV file (always), TensorBoard (when installed) and the learning-curve PNG."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import Any
+
+from melacli.checkpoint import atomic_write_bytes
+
+
+class MetricsWriter:
+    """Append rows of named scalars to ``metrics.csv``; columns fixed by ``columns``.
+
+    Namespaced names (cleanrl style): ``loss/critic``, ``reward/base_pose``, ``eval/success``.
+    """
+
+    def __init__(self, run_dir: Path, columns: list[str], resume: bool = False) -> None:
+        self.path = Path(run_dir) / "metrics.csv"
+        self.columns = columns
+        if not resume or not self.path.exists():
+            with open(self.path, "w", newline="") as f:
+                csv.writer(f).writerow(columns)
+        self._tb = None
+        try:  # optional
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(Path(run_dir) / "tb"))
+        except Exception:
+            self._tb = None
+
+    def write(self, row: dict[str, Any]) -> None:
+        with open(self.path, "a", newline="") as f:
+            csv.writer(f).writerow([_cell(row.get(c)) for c in self.columns])
+        if self._tb is not None:
+            step = int(row.get("samples", 0))
+            for k, v in row.items():
+                if isinstance(v, int | float) and k != "samples" and math.isfinite(float(v)):
+                    self._tb.add_scalar(k, float(v), step)
+
+    def close(self) -> None:
+        if self._tb is not None:
+            self._tb.close()
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def read_metrics(path: Path) -> dict[str, list[float]]:
+    """Columns of a metrics.csv as float lists (blank cells -> nan)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return {}
+    head, body = rows[0], rows[1:]
+    out: dict[str, list[float]] = {h: [] for h in head}
+    for r in body:
+        for h, v in zip(head, r):
+            try:
+                out[h].append(float(v) if v != "" else math.nan)
+            except ValueError:
+                out[h].append(math.nan)
+    return out
+
+
+def plot_learning_curve(run_dir: Path, title: str, epoch_samples: int) -> Path | None:
+    """Plot training return, eval return and eval success against samples -> PNG."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    m = read_metrics(Path(run_dir) / "metrics.csv")
+    if not m or not m.get("samples"):
+        return None
+    x = np.array(m["samples"]) / epoch_samples
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax[0].plot(x, m.get("train/step_reward", [math.nan] * len(x)), label="train reward per step")
+    ev = np.array(m.get("eval/step_reward", [math.nan] * len(x)))
+    ok = np.isfinite(ev)
+    if ok.any():
+        ax[0].plot(x[ok], ev[ok], "o-", label="eval reward per step (deterministic)")
+    ax[0].set_xlabel(f"episodes ({epoch_samples} samples)")
+    ax[0].set_ylabel("reward per step")
+    ax[0].legend()
+    sr = np.array(m.get("eval/success", [math.nan] * len(x)))
+    ok = np.isfinite(sr)
+    if ok.any():
+        ax[1].plot(x[ok], sr[ok], "o-", color="C2")
+    ax[1].set_ylim(-0.05, 1.05)
+    ax[1].set_xlabel(f"episodes ({epoch_samples} samples)")
+    ax[1].set_ylabel("eval success rate")
+    fig.suptitle(title)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    out = Path(run_dir) / "learning_curve.png"
+    atomic_write_bytes(out, buf.getvalue())
+    return out

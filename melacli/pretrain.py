@@ -1,0 +1,135 @@
+"""Stage 1 (``mela pretrain``) and stage 2 (``mela cotrain``) runners: build the actor, the run
+folder and the :class:`~melacli.trainer.Trainer`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from melacli.checkpoint import load_checkpoint, load_policy, new_run_dir, read_json
+from melacli.errors import MelaError
+from melacli.nets import build_actor
+from melacli.runconfig import CotrainConfig, PretrainConfig
+from melacli.trainer import Reporter, Trainer, TrainResult
+
+
+def expert_actor(cfg: PretrainConfig | CotrainConfig, seed: int) -> Any:
+    s = cfg.sac
+    return build_actor(
+        "expert",
+        expert_hidden=s.actor_hidden,
+        log_std_min=s.log_std_min,
+        log_std_max=s.log_std_max,
+        seed=seed,
+    )
+
+
+def pretrain(
+    stage: str,
+    cfg: PretrainConfig,
+    runs_root: Path,
+    out: Path | None = None,
+    device: str | None = None,
+    report: Reporter | None = None,
+) -> TrainResult:
+    """Train one expert from scratch in a new run folder."""
+    run_dir = _make_dir(out, runs_root, stage)
+    actor = expert_actor(cfg, cfg.train.seed)
+    trainer = Trainer(cfg, actor, run_dir, "pretrain", stage, device=device)
+    return trainer.run(report=report)
+
+
+def cotrain_actor(
+    cfg: CotrainConfig, fall_recovery: Path, trotting: Path
+) -> tuple[Any, dict[str, Any]]:
+    """The stage-2 actor: experts 0..N/2-1 copied from the fall-recovery expert, N/2..N-1 from
+    the trotting expert (Fig. 6B); the gate keeps its random initialisation."""
+    if cfg.experts % 2:
+        raise MelaError(f"experts: {cfg.experts} must be even (half from each stage-1 expert)")
+    sources = {}
+    for name, path in (("fall-recovery", fall_recovery), ("trotting", trotting)):
+        actor, blob = load_policy(path, expect_arch="expert")
+        stage = blob["meta"].get("stage")
+        if stage != name:
+            raise MelaError(f"--{name}: {path} holds a '{stage}' expert, expected '{name}'")
+        sources[name] = (actor, blob)
+    s = cfg.sac
+    exp = sources["fall-recovery"][0].spec["expert_hidden"]
+    if list(exp) != list(s.actor_hidden) or list(
+        sources["trotting"][0].spec["expert_hidden"]
+    ) != list(s.actor_hidden):
+        raise MelaError(
+            f"sac.actor_hidden: {list(s.actor_hidden)} differs from the stage-1 experts' {exp}"
+        )
+    actor = build_actor(
+        cfg.architecture,
+        n_experts=cfg.experts,
+        expert_hidden=s.actor_hidden,
+        gate_hidden=s.gate_hidden,
+        log_std_min=s.log_std_min,
+        log_std_max=s.log_std_max,
+        seed=cfg.train.seed,
+    )
+    half = cfg.experts // 2
+    for n in range(cfg.experts):
+        src = sources["fall-recovery" if n < half else "trotting"][0]
+        actor.load_expert(n, src.net)
+    meta = {
+        "init": {
+            "fall_recovery": str(Path(fall_recovery).resolve()),
+            "trotting": str(Path(trotting).resolve()),
+            "experts_from_fall_recovery": list(range(half)),
+            "experts_from_trotting": list(range(half, cfg.experts)),
+        }
+    }
+    return actor, meta
+
+
+def cotrain(
+    cfg: CotrainConfig,
+    fall_recovery: Path,
+    trotting: Path,
+    runs_root: Path,
+    out: Path | None = None,
+    device: str | None = None,
+    report: Reporter | None = None,
+) -> TrainResult:
+    """Stage 2 on target following in a new run folder."""
+    actor, meta = cotrain_actor(cfg, fall_recovery, trotting)
+    run_dir = _make_dir(out, runs_root, f"cotrain-{cfg.architecture}")
+    trainer = Trainer(cfg, actor, run_dir, "cotrain", "cotrain", device=device, extra_meta=meta)
+    return trainer.run(report=report)
+
+
+def resume(run: Path, device: str | None = None, report: Reporter | None = None) -> TrainResult:
+    """Continue an interrupted run exactly from its checkpoint."""
+    run = Path(run)
+    meta = read_json(run / "meta.json") if (run / "meta.json").exists() else None
+    if meta is None:
+        raise MelaError(f"--resume: {run} has no meta.json; is it a mela run folder?")
+    state = load_checkpoint(run)
+    data = read_json(run / "config.json")
+    from pydantic import ValidationError
+
+    from melacli.config import format_validation_error
+
+    model = CotrainConfig if meta["kind"] == "cotrain" else PretrainConfig
+    try:
+        cfg = model.model_validate(data)
+    except ValidationError as e:
+        raise MelaError(format_validation_error(e)) from None
+    spec = dict(meta["actor"])
+    actor = build_actor(**spec)
+    extra = {k: meta[k] for k in ("init",) if k in meta}
+    trainer = Trainer(cfg, actor, run, meta["kind"], meta["stage"], device=device, extra_meta=extra)
+    return trainer.run(resume=state, report=report)
+
+
+def _make_dir(out: Path | None, root: Path, stage: str) -> Path:
+    if out is None:
+        return new_run_dir(root, stage)
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise MelaError(f"--out: {out} exists and is not empty; choose a new folder or --resume it")
+    out.mkdir(parents=True, exist_ok=True)
+    return out

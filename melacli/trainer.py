@@ -1,0 +1,310 @@
+"""The SAC training loop shared by stage 1 (``mela pretrain``) and stage 2 (``mela cotrain``).
+
+The runner owns the loop, the run folder and the checkpoints; the CLI owns the terminal and gets
+progress through a callback. Interrupts (Ctrl-C, SIGTERM) stop at the next step boundary, write a
+checkpoint and the current policy, and return normally, so ``--resume RUN`` continues exactly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from melacli.checkpoint import (
+    CHECKPOINT_FORMAT,
+    atomic_torch_save,
+    atomic_write_json,
+    make_meta,
+    save_policy,
+)
+from melacli.env.locomotion import LocomotionEnv
+from melacli.env.vector import VectorEnv
+from melacli.episodes import eval_options, run_episode
+from melacli.metrics import MetricsWriter, plot_learning_curve
+from melacli.replay import ReplayBuffer
+from melacli.runconfig import CotrainConfig, PretrainConfig
+from melacli.sac import SAC
+
+Reporter = Callable[[dict[str, Any]], None]
+
+SAC_METRICS = (
+    "loss/critic",
+    "loss/actor",
+    "loss/smoothing",
+    "loss/alpha",
+    "alpha",
+    "entropy",
+    "q/mean",
+)
+
+
+@dataclass
+class TrainResult:
+    """What a finished or interrupted run reports."""
+
+    run_dir: Path
+    samples: int
+    interrupted: bool
+    wall_s: float
+    last_eval: dict[str, float]
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[dict[str, bool]]:
+    """Yield a flag dict set to stop=True on SIGINT/SIGTERM; restores the old handlers."""
+    flag = {"stop": False}
+
+    def handler(signum: int, frame: Any) -> None:
+        flag["stop"] = True
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread
+            pass
+    try:
+        yield flag
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def evaluate(
+    actor: torch.nn.Module, task: str, env_cfg: Any, episodes: int, seed: int = 10_000
+) -> dict[str, float]:
+    """Deterministic episodes (fall recovery: one per pose) -> mean return, success, stand time."""
+    env = LocomotionEnv(task, env_cfg)
+    results = []
+    with torch.no_grad():
+        for k in range(episodes):
+
+            def policy(obs: np.ndarray) -> np.ndarray:
+                x = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
+                return torch.tanh(actor(x)[0])[0].numpy().astype(np.float64)
+
+            results.append(run_episode(env, policy, seed + k, eval_options(task, k)))
+    env.close()
+    stand = [r.stand_time for r in results if r.stand_time is not None]
+    return {
+        "eval/return": float(np.mean([r.ret for r in results])),
+        "eval/step_reward": float(np.mean([r.ret / max(r.length, 1) for r in results])),
+        "eval/success": float(np.mean([r.success for r in results])),
+        "eval/length": float(np.mean([r.length for r in results])),
+        "eval/stand_time": float(np.mean(stand)) if stand else float("nan"),
+    }
+
+
+def gate_stats(actor: torch.nn.Module, obs: np.ndarray) -> dict[str, float]:
+    """Per-expert mean gate weight and mean entropy on ``obs`` (B, 25); {} for an expert."""
+    with torch.no_grad():
+        out = actor(torch.as_tensor(obs, dtype=torch.float32))
+    gate = out[2]
+    if gate is None:
+        return {}
+    g = gate.float()
+    ent = -(g * torch.log(g.clamp_min(1e-12))).sum(-1).mean()
+    stats = {f"gate/w{n}": float(v) for n, v in enumerate(g.mean(0))}
+    stats["gate/entropy"] = float(ent)
+    stats["gate/entropy_max"] = float(np.log(g.shape[1]))
+    stats["gate/top_share"] = float(g.max(-1).values.mean())
+    return stats
+
+
+class Trainer:
+    """Collect samples from a :class:`VectorEnv`, update SAC, log, evaluate, checkpoint."""
+
+    def __init__(
+        self,
+        cfg: PretrainConfig | CotrainConfig,
+        actor: torch.nn.Module,
+        run_dir: Path,
+        kind: str,
+        stage: str,
+        device: str | None = None,
+        extra_meta: dict[str, Any] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        self.kind = kind
+        self.stage = stage
+        t = cfg.train
+        torch.set_num_threads(t.torch_threads)
+        self.task = cfg.env.task
+        self.venv = VectorEnv(self.task, t.n_envs, cfg.env, t.n_threads, t.seed)
+        self.sac = SAC(cfg.sac, actor, device=device, seed=t.seed)
+        self.actor = self.sac.actor
+        self.replay = ReplayBuffer(
+            min(cfg.sac.buffer_size, t.total_samples), device=self.sac.device, seed=t.seed + 1
+        )
+        self.rng = np.random.default_rng(t.seed + 2)
+        self.samples = 0
+        self.wall_s = 0.0
+        self.config_dict = cfg.model_dump(mode="json")
+        self.meta = make_meta(kind, stage, self.config_dict, actor.spec) | (extra_meta or {})
+        self.last_eval: dict[str, float] = {}
+        self.columns = self._columns()
+
+    def _columns(self) -> list[str]:
+        cols = ["samples", "wall_s", "samples_per_s", "updates", "episodes", "train/return"]
+        cols += ["train/length", "train/step_reward"]
+        cols += [f"reward/{k}" for k in self.venv.reward_names]
+        cols += list(SAC_METRICS)
+        cols += [
+            "eval/return",
+            "eval/step_reward",
+            "eval/success",
+            "eval/length",
+            "eval/stand_time",
+        ]
+        if getattr(self.actor, "spec", {}).get("arch", "expert") != "expert":
+            n = self.actor.spec["n_experts"]
+            cols += [f"gate/w{i}" for i in range(n)]
+            cols += ["gate/entropy", "gate/entropy_max", "gate/top_share"]
+        return cols
+
+    # --- state -------------------------------------------------------------------------------
+    def state_dict(self, obs: np.ndarray) -> dict[str, Any]:
+        v = self.venv
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "samples": self.samples,
+            "wall_s": self.wall_s,
+            "sac": self.sac.state_dict(),
+            "replay": self.replay.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "envs": [e.get_state() for e in v.envs],
+            "ep_return": v._ep_return.copy(),
+            "ep_length": v._ep_length.copy(),
+            "obs": obs.copy(),
+            "last_eval": self.last_eval,
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, s: dict[str, Any]) -> np.ndarray:
+        self.samples = int(s["samples"])
+        self.wall_s = float(s["wall_s"])
+        self.sac.load_state_dict(s["sac"])
+        self.replay.load_state_dict(s["replay"])
+        self.rng.bit_generator.state = s["rng"]
+        v = self.venv
+        v.reset()  # marks seeded; states are overwritten below
+        for e, st in zip(v.envs, s["envs"]):
+            e.set_state(st)
+        v._ep_return[:] = s["ep_return"]
+        v._ep_length[:] = s["ep_length"]
+        v._obs[:] = s["obs"]
+        self.last_eval = dict(s.get("last_eval", {}))
+        torch.set_rng_state(s["torch_rng"])
+        return np.array(s["obs"])
+
+    def save(self, obs: np.ndarray) -> None:
+        """Checkpoint (resume state) and the current policy, both atomically."""
+        atomic_torch_save(self.run_dir / "checkpoint.pt", self.state_dict(obs))
+        save_policy(self.run_dir / "policy.pt", self.actor, self.meta, self.config_dict)
+
+    # --- loop ----------------------------------------------------------------------------------
+    def run(
+        self, resume: dict[str, Any] | None = None, report: Reporter | None = None
+    ) -> TrainResult:
+        cfg, t = self.cfg, self.cfg.train
+        atomic_write_json(self.run_dir / "config.json", self.config_dict)
+        atomic_write_json(self.run_dir / "meta.json", self.meta)
+        writer = MetricsWriter(self.run_dir, self.columns, resume=resume is not None)
+        if resume is not None:
+            obs = self.load_state_dict(resume)
+        else:
+            obs, _ = self.venv.reset()
+        n = t.n_envs
+        acc: dict[str, list[float]] = {}
+        ep_returns: list[float] = []
+        ep_lengths: list[float] = []
+        step_rewards: list[float] = []
+        next_log = (self.samples // t.log_every + 1) * t.log_every
+        next_eval = (self.samples // t.eval_every + 1) * t.eval_every
+        next_ckpt = (self.samples // t.checkpoint_every + 1) * t.checkpoint_every
+        start = time.perf_counter() - self.wall_s
+        interval_t0, interval_s0 = time.perf_counter(), self.samples
+        interrupted = False
+        with stop_on_signals() as flag:
+            while self.samples < t.total_samples:
+                if flag["stop"]:
+                    interrupted = True
+                    break
+                if self.samples < cfg.sac.warmup:
+                    actions = self.rng.uniform(-1.0, 1.0, (n, 12)).astype(np.float32)
+                else:
+                    actions = self.sac.act(obs)
+                next_obs, reward, term, trunc, info = self.venv.step(actions)
+                self.replay.add_batch(obs, actions, reward, info["final_obs"], term)
+                obs = next_obs
+                self.samples += n
+                step_rewards.extend(reward.tolist())
+                for k, v in info["reward_terms"].items():
+                    acc.setdefault(f"reward/{k}", []).append(float(v.mean()))
+                done = info["done"]
+                if done.any():
+                    ep_returns.extend(info["episode_return"][done].tolist())
+                    ep_lengths.extend(info["episode_length"][done].tolist())
+                if self.samples >= cfg.sac.warmup and len(self.replay) >= cfg.sac.batch_size:
+                    for _ in range(self.sac.num_updates_for(n)):
+                        m = self.sac.update(self.replay.sample(cfg.sac.batch_size))
+                        for k in SAC_METRICS:
+                            if k in m:
+                                acc.setdefault(k, []).append(m[k])
+                if self.samples >= next_eval or self.samples >= t.total_samples:
+                    self.last_eval = evaluate(self.actor, self.task, cfg.env, t.eval_episodes)
+                    next_eval += t.eval_every
+                    evaluated = True
+                else:
+                    evaluated = False
+                if self.samples >= next_log or evaluated:
+                    now = time.perf_counter()
+                    self.wall_s = now - start
+                    row: dict[str, Any] = {
+                        "samples": self.samples,
+                        "wall_s": self.wall_s,
+                        "samples_per_s": (self.samples - interval_s0)
+                        / max(now - interval_t0, 1e-9),
+                        "updates": self.sac.n_updates,
+                        "episodes": len(ep_returns),
+                        "train/return": float(np.mean(ep_returns)) if ep_returns else None,
+                        "train/length": float(np.mean(ep_lengths)) if ep_lengths else None,
+                        "train/step_reward": float(np.mean(step_rewards)) if step_rewards else None,
+                        **{k: float(np.mean(v)) for k, v in acc.items()},
+                    }
+                    if evaluated:
+                        row |= self.last_eval
+                    if "gate/entropy" in self.columns and len(self.replay):
+                        idx = self.replay.sample_indices(min(2048, len(self.replay)))
+                        row |= gate_stats(self.actor, self.replay.data["obs"][idx])
+                    writer.write(row)
+                    if report is not None:
+                        report(row | {"total": t.total_samples, "last_eval": self.last_eval})
+                    acc, ep_returns, ep_lengths, step_rewards = {}, [], [], []
+                    interval_t0, interval_s0 = now, self.samples
+                    while next_log <= self.samples:
+                        next_log += t.log_every
+                if self.samples >= next_ckpt:
+                    self.wall_s = time.perf_counter() - start
+                    self.save(obs)
+                    plot_learning_curve(self.run_dir, self._title(), t.epoch_samples)
+                    next_ckpt += t.checkpoint_every
+            self.wall_s = time.perf_counter() - start
+            self.save(obs)
+        writer.close()
+        plot_learning_curve(self.run_dir, self._title(), t.epoch_samples)
+        self.venv.close()
+        return TrainResult(self.run_dir, self.samples, interrupted, self.wall_s, self.last_eval)
+
+    def _title(self) -> str:
+        arch = self.actor.spec.get("arch", "expert")
+        return f"{self.stage} ({arch}), {self.run_dir.name}"
