@@ -139,7 +139,7 @@ class LocomotionEnv(gym.Env):
             self.goal = self.physics.base_pos()[:2].copy()
         self.t = 0.0
         self.steps = 0
-        self._bad_qacc = self.physics.bad_qacc_count()
+        self._bad_qacc = self.physics.instability_count()
         return self._observation(), {"pose": mode, "goal": self.goal.copy()}
 
     @property
@@ -159,7 +159,7 @@ class LocomotionEnv(gym.Env):
         self.t += self.period
         self.steps += 1
         truncated = self.steps >= self.max_steps
-        if not self.physics.is_finite() or self.physics.bad_qacc_count() > self._bad_qacc:
+        if not self.physics.is_finite() or self.physics.instability_count() > self._bad_qacc:
             info = {"diverged": True, "reward_terms": {}, "time": self.t}
             obs = np.zeros(layout.OBS_DIM, dtype=np.float32)
             return obs, 0.0, True, False, info
@@ -276,7 +276,7 @@ class LocomotionEnv(gym.Env):
         self.goal = np.array(state["goal"])
         self.init_pose = str(state["init_pose"])
         self.np_random.bit_generator.state = state["rng"]
-        self._bad_qacc = self.physics.bad_qacc_count()
+        self._bad_qacc = self.physics.instability_count()
 
     # --- rendering ----------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

@@ -194,6 +194,9 @@ class Physics:
         ok = np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
         return bool(ok and np.abs(d.qvel).max(initial=0.0) < 1e3)
 
-    def bad_qacc_count(self) -> int:
-        """How many times MuJoCo reported a bad acceleration (it then resets the state)."""
-        return int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+    def instability_count(self) -> int:
+        """How many times MuJoCo found a bad position, velocity or acceleration (NaN, inf or
+        huge); it then resets the state to qpos0 inside mj_step, so a rise means divergence."""
+        w, kind = self.data.warning, mujoco.mjtWarning
+        bad = (kind.mjWARN_BADQPOS, kind.mjWARN_BADQVEL, kind.mjWARN_BADQACC)
+        return int(sum(w[k].number for k in bad))

@@ -40,7 +40,7 @@ NOMINAL = Pose("stand", 0.0, 0.0, _legs(0.0, -0.8, 1.6), "standing at nominal he
 FALL_POSES: tuple[Pose, ...] = (
     NOMINAL,
     Pose("stand-tall", 0.0, 0.0, _legs(0.0, -0.36, 0.72), "standing tall with straight knees"),
-    Pose("sprawl", 0.0, 0.0, _legs(0.5, -0.35, 0.75, splay=True), "legs sprawled sideways"),
+    Pose("sprawl", 0.0, 0.0, _legs(0.42, -0.35, 0.75, splay=True), "legs sprawled sideways"),
     Pose("supine", np.pi, 0.0, _legs(*FOLDED), "lying on the back"),
     Pose("left-side", -np.pi / 2, 0.0, _legs(0.0, -0.8, 1.6), "lying on the left side"),
     Pose("right-side", np.pi / 2, 0.0, _legs(0.0, -0.8, 1.6), "lying on the right side"),

@@ -1,0 +1,34 @@
+"""Shared fixtures for the robot and environment tests: short episodes, seeded random actions."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import mujoco
+import pytest
+
+from melacli import robot
+from melacli.env.locomotion import LocomotionEnv
+
+
+@pytest.fixture(scope="session")
+def scene_model() -> mujoco.MjModel:
+    """The compiled scene (read only: do not hand it to an env that changes it)."""
+    return mujoco.MjModel.from_xml_path(str(robot.scene_path()))
+
+
+@pytest.fixture
+def make_env() -> Iterator[Callable[..., LocomotionEnv]]:
+    """Factory ``make_env(task, **overrides)``: an env with a 1 s episode unless overridden;
+    every env made is closed at teardown."""
+    made: list[LocomotionEnv] = []
+
+    def _make(task: str, **overrides: Any) -> LocomotionEnv:
+        env = LocomotionEnv(task, {"episode_s": 1.0, **overrides})
+        made.append(env)
+        return env
+
+    yield _make
+    for env in made:
+        env.close()
