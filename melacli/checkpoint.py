@@ -179,9 +179,13 @@ def load_checkpoint(run: Path) -> dict[str, Any]:
         raise MelaError(f"--resume: {run} is not a run folder")
     if not f.exists():
         raise MelaError(f"--resume: {run} has no checkpoint.pt to resume from")
-    blob = _torch_load(f, weights_only=False)
+    try:
+        blob = _torch_load(f, weights_only=False)
+    except MelaError as e:
+        raise MelaError(f"--resume: {e}") from None
     if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
-        raise MelaError(f"{f}: is not a mela checkpoint")
+        kind = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+        raise MelaError(f"--resume: {f}: is not a mela checkpoint (found {kind!r})")
     return blob
 
 

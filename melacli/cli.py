@@ -151,8 +151,8 @@ def env_watch(
     pose: Annotated[
         str | None, typer.Option(help="initial pose (gait or a fall pose name)")
     ] = None,
-    width: Annotated[int, typer.Option(min=64, max=1920)] = 320,
-    height: Annotated[int, typer.Option(min=64, max=1080)] = 240,
+    width: Annotated[int, typer.Option(min=16, max=1920)] = 320,
+    height: Annotated[int, typer.Option(min=16, max=1080)] = 240,
     set_: SetOpt = None,
 ) -> None:
     """Roll out a scripted or given action sequence and write a video, headless."""
@@ -166,6 +166,7 @@ def env_watch(
     get_task(task)
     env_over = apply_overrides({}, set_ or [])
     env_over = env_over.get("env", env_over)
+    import mujoco
     from pydantic import ValidationError
 
     from melacli.config import format_validation_error
@@ -174,6 +175,10 @@ def env_watch(
         res = rollout(task, actions, seconds, seed, pose, env_over, True, width, height)
     except ValidationError as e:
         raise MelaError(format_validation_error(e, prefix="env")) from None
+    except mujoco.FatalError as e:
+        raise MelaError(
+            f"rendering: OpenGL failed ({e}); on a headless machine set MUJOCO_GL=egl or osmesa"
+        ) from None
     path = write_video(out, res["frames"], res["fps"])
     console.print(
         f"{task}: {res['steps']} steps from '{res['pose']}' ({res['end']}), "
@@ -207,9 +212,10 @@ def _train_report() -> tuple[Callable[[dict[str, Any]], None], Callable[[], None
 def _finish(res: Any, stage: str) -> None:
     ev = res.last_eval
     if res.interrupted:
+        cmd = "cotrain" if stage == "cotrain" else f"pretrain {stage}"
         console.print(
-            f"interrupted at {res.samples} samples; saved. Continue with: "
-            f"mela {'cotrain' if stage == 'cotrain' else 'pretrain ' + stage} --resume {res.run_dir}"
+            f"interrupted at {res.samples} samples; saved. "
+            f"Continue with: mela {cmd} --resume {res.run_dir}"
         )
     else:
         console.print(f"finished {res.samples} samples in {res.wall_s / 60:.1f} min")
@@ -240,7 +246,7 @@ def pretrain(
     update, close = _train_report()
     try:
         if resume is not None:
-            res = runner.resume(resume, device, update)
+            res = runner.resume(resume, device, update, expect_stage=stage)
         else:
             from melacli.runconfig import load_run_config
 
@@ -275,7 +281,7 @@ def cotrain(
     update, close = _train_report()
     try:
         if resume is not None:
-            res = runner.resume(resume, device, update)
+            res = runner.resume(resume, device, update, expect_stage="cotrain")
         else:
             if fall_recovery is None or trotting is None:
                 raise MelaError("--fall-recovery and --trotting: both stage-1 runs are needed")

@@ -108,7 +108,8 @@ def resolve_preset(name_or_path: str, stage: str | None = None) -> Path:
             return presets[key]
     choices = sorted(k for k in presets if stage is None or k.startswith(f"{stage}/"))
     raise MelaError(
-        f"preset: '{name_or_path}' not found; choose one of {', '.join(choices)} or give a .toml path"
+        f"preset: '{name_or_path}' not found; "
+        f"choose one of {', '.join(choices)} or give a .toml path"
     )
 
 

@@ -48,7 +48,10 @@ def cotrain_actor(
         raise MelaError(f"experts: {cfg.experts} must be even (half from each stage-1 expert)")
     sources = {}
     for name, path in (("fall-recovery", fall_recovery), ("trotting", trotting)):
-        actor, blob = load_policy(path, expect_arch="expert")
+        try:
+            actor, blob = load_policy(path, expect_arch="expert")
+        except MelaError as e:
+            raise MelaError(f"--{name}: {e}") from None
         stage = blob["meta"].get("stage")
         if stage != name:
             raise MelaError(f"--{name}: {path} holds a '{stage}' expert, expected '{name}'")
@@ -101,12 +104,22 @@ def cotrain(
     return trainer.run(report=report)
 
 
-def resume(run: Path, device: str | None = None, report: Reporter | None = None) -> TrainResult:
+def resume(
+    run: Path,
+    device: str | None = None,
+    report: Reporter | None = None,
+    expect_stage: str | None = None,
+) -> TrainResult:
     """Continue an interrupted run exactly from its checkpoint."""
     run = Path(run)
     meta = read_json(run / "meta.json") if (run / "meta.json").exists() else None
     if meta is None:
         raise MelaError(f"--resume: {run} has no meta.json; is it a mela run folder?")
+    if expect_stage is not None and meta.get("stage") != expect_stage:
+        raise MelaError(
+            f"--resume: {run} is a '{meta.get('stage')}' run, not '{expect_stage}'; "
+            f"resume it with the command of its stage"
+        )
     state = load_checkpoint(run)
     data = read_json(run / "config.json")
     from pydantic import ValidationError
@@ -120,7 +133,7 @@ def resume(run: Path, device: str | None = None, report: Reporter | None = None)
         raise MelaError(format_validation_error(e)) from None
     spec = dict(meta["actor"])
     actor = build_actor(**spec)
-    extra = {k: meta[k] for k in ("init",) if k in meta}
+    extra = {k: meta[k] for k in ("init", "created") if k in meta}
     trainer = Trainer(cfg, actor, run, meta["kind"], meta["stage"], device=device, extra_meta=extra)
     return trainer.run(resume=state, report=report)
 

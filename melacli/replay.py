@@ -59,7 +59,7 @@ class ReplayBuffer:
         action: np.ndarray,
         reward: np.ndarray,
         next_obs: np.ndarray,
-        done: np.ndarray,
+        done: np.ndarray | list[bool] | list[float],
     ) -> None:
         """Append K transitions: obs (K, obs_dim), action (K, act_dim), reward (K,),
         next_obs (K, obs_dim), done (K,) (bool or float; true terminations only)."""
@@ -84,9 +84,18 @@ class ReplayBuffer:
         self.ptr = int((self.ptr + k) % self.capacity)
         self.size = int(min(self.size + k, self.capacity))
 
-    def add(self, obs, action, reward, next_obs, done) -> None:
+    def add(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        done: bool | float,
+    ) -> None:
         """Append one transition (unbatched arrays)."""
-        self.add_batch(obs[None], action[None], np.array([reward]), next_obs[None], [done])
+        self.add_batch(
+            obs[None], action[None], np.array([reward]), next_obs[None], np.array([done])
+        )
 
     def sample_indices(self, batch_size: int) -> np.ndarray:
         """Uniform indices (batch_size,) into the filled part."""

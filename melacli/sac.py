@@ -14,66 +14,103 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import ctypes
 import math
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from melacli.config import StrictModel
 from melacli.env import layout
 from melacli.errors import MelaError
-from melacli.nets import Actor, TwinQ
+from melacli.nets import Actor, TwinQ, build_actor
 from melacli.robot import ACTION_HIGH, ACTION_LOW
 
 
 class SACConfig(StrictModel):
     """SAC hyper-parameters (table S7 and the first author's logs)."""
 
-    lr: float = Field(3e-4, gt=0, le=1.0, description="Adam learning rate (all networks)")
+    lr: float = Field(default=3e-4, gt=0, le=1.0, description="Adam learning rate (all networks)")
     weight_decay: float = Field(
-        1e-6, ge=0, le=1.0, description="Adam L2 weight decay on actor and critic weights"
+        default=1e-6, ge=0, le=1.0, description="Adam L2 weight decay on actor and critic weights"
     )
-    gamma: float = Field(0.987, gt=0, lt=1, description="discount factor per 25 Hz policy step")
-    tau: float = Field(0.001, gt=0, le=1, description="soft target update rate (Polyak)")
-    batch_size: int = Field(128, ge=1, le=1 << 17, description="samples per gradient update")
-    buffer_size: int = Field(1_000_000, ge=1, description="replay buffer capacity (transitions)")
+    gamma: float = Field(
+        default=0.987, gt=0, lt=1, description="discount factor per 25 Hz policy step"
+    )
+    tau: float = Field(default=0.001, gt=0, le=1, description="soft target update rate (Polyak)")
+    batch_size: int = Field(
+        default=128, ge=1, le=1 << 17, description="samples per gradient update"
+    )
+    buffer_size: int = Field(
+        default=1_000_000, ge=1, description="replay buffer capacity (transitions)"
+    )
     warmup: int = Field(
-        10_000, ge=0, description="transitions collected with random actions before updates"
+        default=10_000, ge=0, description="transitions collected with random actions before updates"
     )
     log_std_min: float = Field(
-        math.log(0.2), ge=-20, le=2, description="lower bound of the policy log-std (ln 0.2)"
+        default=math.log(0.2),
+        ge=-20,
+        le=2,
+        description="lower bound of the policy log-std (ln 0.2)",
     )
     log_std_max: float = Field(
-        math.log(0.5), ge=-20, le=2, description="upper bound of the policy log-std (ln 0.5)"
+        default=math.log(0.5),
+        ge=-20,
+        le=2,
+        description="upper bound of the policy log-std (ln 0.5)",
     )
     smoothing_coef: float = Field(
-        2.0, ge=0, description="weight of the smoothing loss J = ||mu(s) - q||_2 (eq. 1); 0 = off"
+        default=2.0,
+        ge=0,
+        description="weight of the smoothing loss J = ||mu(s) - q||_2 (eq. 1); 0 = off",
     )
-    init_alpha: float = Field(0.1, gt=0, le=100, description="initial entropy temperature")
+    init_alpha: float = Field(default=0.1, gt=0, le=100, description="initial entropy temperature")
     target_entropy: float | None = Field(
-        None, description="entropy target of the temperature loss; None = -act_dim"
+        default=None, description="entropy target of the temperature loss; None = -act_dim"
     )
     updates_per_step: float = Field(
-        1.0, gt=0, le=64, description="gradient updates per environment step (UTD, may be < 1)"
+        default=1.0,
+        gt=0,
+        le=64,
+        description="gradient updates per environment step (UTD, may be < 1)",
     )
     actor_hidden: tuple[int, ...] = Field(
-        (256, 256), min_length=1, description="expert network hidden sizes"
+        default=(256, 256), min_length=1, description="expert network hidden sizes"
     )
     gate_hidden: tuple[int, ...] = Field(
-        (128, 128), min_length=1, description="gating network hidden sizes"
+        default=(128, 128), min_length=1, description="gating network hidden sizes"
     )
     critic_hidden: tuple[int, ...] = Field(
-        (256, 256), min_length=1, description="hidden sizes of each Q network"
+        default=(256, 256), min_length=1, description="hidden sizes of each Q network"
     )
     autocast_bf16: bool = Field(
-        False, description="run forward/backward under bf16 autocast (fp32 master weights)"
+        default=False, description="run forward/backward under bf16 autocast (fp32 master weights)"
     )
-    fused_adam: bool = Field(True, description="use the fused Adam kernel where available")
-    device: str = Field("cpu", description="torch device: cpu or cuda[:N]")
+    fused_adam: bool = Field(default=True, description="use the fused Adam kernel where available")
+    device: str = Field(default="cpu", description="torch device: cpu or cuda[:N]")
+
+    @model_validator(mode="after")
+    def _check_log_std_bounds(self) -> SACConfig:
+        if not self.log_std_min < self.log_std_max:
+            raise ValueError(f"log_std_min ({self.log_std_min}) must be below log_std_max")
+        return self
+
+
+def make_actor(cfg: SACConfig, arch: str, n_experts: int = 8, seed: int | None = None) -> Actor:
+    """Build an ``'expert'`` | ``'mela'`` | ``'moe'`` actor with the config's sizes and bounds."""
+    return build_actor(
+        arch,
+        n_experts=n_experts,
+        expert_hidden=cfg.actor_hidden,
+        gate_hidden=cfg.gate_hidden,
+        log_std_min=cfg.log_std_min,
+        log_std_max=cfg.log_std_max,
+        seed=seed,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -81,7 +118,9 @@ class SACConfig(StrictModel):
 # --------------------------------------------------------------------------------------------
 
 
-def tanh_gaussian_log_prob(u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor):
+def tanh_gaussian_log_prob(
+    u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor
+) -> torch.Tensor:
     """log pi(a|s) of ``a = tanh(u)``, ``u ~ N(mean, exp(log_std)^2)``, summed over actions.
 
     Change of variables: ``log pi(a) = log N(u) - sum log(1 - tanh(u)^2)``, with the stable form
@@ -115,7 +154,12 @@ def critic_loss(q1: torch.Tensor, q2: torch.Tensor, target: torch.Tensor) -> tor
     return F.mse_loss(q1, target) + F.mse_loss(q2, target)
 
 
-def smoothing_loss(mean_action: torch.Tensor, joint_pos: torch.Tensor, low, high) -> torch.Tensor:
+def smoothing_loss(
+    mean_action: torch.Tensor,
+    joint_pos: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+) -> torch.Tensor:
     """Paper eq. 1: ``J = ||mu(s) - q||_2``, averaged over the batch.
 
     ``mean_action`` (B, A) is the deterministic action ``tanh(mean)`` in [-1, 1]; it is mapped to
@@ -127,7 +171,11 @@ def smoothing_loss(mean_action: torch.Tensor, joint_pos: torch.Tensor, low, high
 
 
 def actor_loss(
-    log_prob: torch.Tensor, q_min: torch.Tensor, alpha: torch.Tensor, smoothing: torch.Tensor, coef
+    log_prob: torch.Tensor,
+    q_min: torch.Tensor,
+    alpha: torch.Tensor,
+    smoothing: torch.Tensor,
+    coef: float,
 ) -> torch.Tensor:
     """SAC policy loss ``E[alpha log pi(a|s) - min_j Q_j(s, a)]`` plus ``coef * J_smoothing``.
 
@@ -136,7 +184,9 @@ def actor_loss(
     return (alpha * log_prob - q_min).mean() + coef * smoothing
 
 
-def alpha_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float):
+def alpha_loss(
+    log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float
+) -> torch.Tensor:
     """Automatic temperature (note S2, eq. 2): ``-E[log_alpha (log pi(a|s) + H_target)]``."""
     return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
 
@@ -162,7 +212,36 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
-def _adam(params, cfg: SACConfig, device: torch.device, weight_decay: float):
+_ALLOCATOR_TUNED = False
+
+
+def tune_cpu_allocator() -> bool:
+    """Keep freed activation buffers in the process heap instead of returning them to the OS.
+
+    glibc serves blocks over 128 KiB with mmap and unmaps them on free, so every large
+    activation of a big-batch update page-faults afresh (measured here: elementwise ops 2-20x
+    slower, with large run-to-run noise, inside a VM). Raising the mmap and trim thresholds to
+    32 MiB / 1 GiB keeps those pages mapped. Process-wide, idempotent; a no-op off glibc.
+    Returns whether the thresholds were set.
+    """
+    global _ALLOCATOR_TUNED
+    if _ALLOCATOR_TUNED:
+        return True
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
+        ok = libc.mallopt(m_mmap_threshold, 32 << 20) == 1
+        ok = ok and libc.mallopt(m_trim_threshold, 1 << 30) == 1
+        ok = ok and libc.mallopt(m_top_pad, 64 << 20) == 1
+    except (OSError, AttributeError):
+        return False
+    _ALLOCATOR_TUNED = ok
+    return ok
+
+
+def _adam(
+    params: Iterable[torch.Tensor], cfg: SACConfig, device: torch.device, weight_decay: float
+) -> torch.optim.Adam:
     kwargs: dict[str, Any] = {"lr": cfg.lr, "weight_decay": weight_decay}
     if cfg.fused_adam:
         kwargs["fused"] = True
@@ -193,10 +272,18 @@ class SAC:
     ) -> None:
         self.cfg = cfg
         self.device = resolve_device(device if device is not None else cfg.device)
+        if self.device.type == "cpu":
+            tune_cpu_allocator()
         self.obs_dim = obs_dim
         self.act_dim = act_dim
         if actor.act_dim != act_dim:
             raise ValueError(f"actor outputs {actor.act_dim} actions, SAC expects {act_dim}")
+        bounds = (actor.log_std_min, actor.log_std_max)
+        if not np.allclose(bounds, (cfg.log_std_min, cfg.log_std_max)):
+            raise ValueError(
+                f"actor log-std bounds {bounds} differ from the config's "
+                f"({cfg.log_std_min}, {cfg.log_std_max}); build it with make_actor(cfg, ...)"
+            )
         self.actor = actor.to(self.device)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
@@ -222,8 +309,8 @@ class SAC:
             self.action_high = torch.as_tensor(action_high, dtype=torch.float32, device=self.device)
         self.n_updates = 0
         self._update_credit = 0.0
-        self._critic_params = list(self.critic.parameters())
-        self._target_params = list(self.critic_target.parameters())
+        self._critic_params: list[torch.Tensor] = list(self.critic.parameters())
+        self._target_params: list[torch.Tensor] = list(self.critic_target.parameters())
 
     # ---------------------------------------------------------------------------- helpers
 
@@ -236,7 +323,9 @@ class SAC:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def _policy(self, obs: torch.Tensor):
+    def _policy(
+        self, obs: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Actor forward (autocast if on) -> fp32 (action, log_prob, mean_action, gate)."""
         with self._autocast():
             mean, log_std, gate = self.actor(obs)
@@ -244,7 +333,9 @@ class SAC:
         action, log_prob = sample_action(mean, log_std, self.generator)
         return action, log_prob, mean, gate
 
-    def _q(self, critic: TwinQ, obs: torch.Tensor, action: torch.Tensor):
+    def _q(
+        self, critic: TwinQ, obs: torch.Tensor, action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         with self._autocast():
             q1, q2 = critic(obs, action)
         return q1.float(), q2.float()
@@ -348,7 +439,7 @@ class SAC:
     # ---------------------------------------------------------------------------- state
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue the run exactly (networks, optimisers, temperature, RNG)."""
+        """All that a resumed run needs: networks, targets, optimisers, temperature, RNG."""
         return {
             "actor": self.actor.state_dict(),
             "critic": self.critic.state_dict(),

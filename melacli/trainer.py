@@ -181,10 +181,7 @@ class Trainer:
             "sac": self.sac.state_dict(),
             "replay": self.replay.state_dict(),
             "rng": self.rng.bit_generator.state,
-            "envs": [e.get_state() for e in v.envs],
-            "ep_return": v._ep_return.copy(),
-            "ep_length": v._ep_length.copy(),
-            "obs": obs.copy(),
+            "venv": v.get_state(),
             "last_eval": self.last_eval,
             "torch_rng": torch.get_rng_state(),
         }
@@ -193,18 +190,27 @@ class Trainer:
         self.samples = int(s["samples"])
         self.wall_s = float(s["wall_s"])
         self.sac.load_state_dict(s["sac"])
-        self.replay.load_state_dict(s["replay"])
+        self._load_replay(s["replay"])
         self.rng.bit_generator.state = s["rng"]
-        v = self.venv
-        v.reset()  # marks seeded; states are overwritten below
-        for e, st in zip(v.envs, s["envs"]):
-            e.set_state(st)
-        v._ep_return[:] = s["ep_return"]
-        v._ep_length[:] = s["ep_length"]
-        v._obs[:] = s["obs"]
+        obs = self.venv.set_state(s["venv"])
         self.last_eval = dict(s.get("last_eval", {}))
         torch.set_rng_state(s["torch_rng"])
-        return np.array(s["obs"])
+        return obs
+
+    def _load_replay(self, rep: dict[str, Any]) -> None:
+        """Restore the replay buffer, also when ``train.total_samples`` changed since the
+        checkpoint (the capacity is ``min(buffer_size, total_samples)``): a buffer that never
+        wrapped moves into the new capacity exactly; otherwise the stored capacity is kept."""
+        cap = int(rep["capacity"])
+        if cap != self.replay.capacity:
+            size = int(rep["size"])
+            if self.samples <= cap and size <= self.replay.capacity:
+                rep = {**rep, "capacity": self.replay.capacity, "ptr": size % self.replay.capacity}
+            else:
+                self.replay = ReplayBuffer(
+                    cap, device=self.sac.device, seed=self.cfg.train.seed + 1
+                )
+        self.replay.load_state_dict(rep)
 
     def save(self, obs: np.ndarray) -> None:
         """Checkpoint (resume state) and the current policy, both atomically."""
@@ -284,7 +290,9 @@ class Trainer:
                     if evaluated:
                         row |= self.last_eval
                     if "gate/entropy" in self.columns and len(self.replay):
-                        idx = self.replay.sample_indices(min(2048, len(self.replay)))
+                        # the most recent transitions: no draw from the replay's RNG
+                        k = min(2048, len(self.replay))
+                        idx = (self.replay.ptr - 1 - np.arange(k)) % len(self.replay)
                         row |= gate_stats(self.actor, self.replay.data["obs"][idx])
                     writer.write(row)
                     if report is not None:

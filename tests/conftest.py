@@ -5,11 +5,15 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from typing import Any
 
-import mujoco
-import pytest
+from melacli.render import ensure_headless_gl
 
-from melacli import robot
-from melacli.env.locomotion import LocomotionEnv
+ensure_headless_gl()  # before mujoco is imported: off-screen rendering in tests
+
+import mujoco  # noqa: E402
+import pytest  # noqa: E402
+
+from melacli import robot  # noqa: E402
+from melacli.env.locomotion import LocomotionEnv  # noqa: E402
 
 
 @pytest.fixture(scope="session")

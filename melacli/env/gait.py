@@ -13,6 +13,8 @@ pitch axis, with q1 the hip pitch and q2 the knee.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from melacli import robot
@@ -50,6 +52,10 @@ class ReferenceGait:
         self.step_length = cfg.forward_speed * cfg.period_s * 0.5  # m per stance
         x0, z0 = leg_fk(np.array(cfg.hip_pitch), np.array(cfg.knee))
         self.x0, self.z0 = float(x0), float(z0)
+        self._pairs = [
+            (float(off), np.flatnonzero(PAIR_OFFSET == off).tolist())
+            for off in np.unique(PAIR_OFFSET)
+        ]
 
     def leg_phase(self, phase: float) -> np.ndarray:
         """(4,) phase of each leg in [0, 1); stance on [0, 0.5), swing on [0.5, 1)."""
@@ -67,12 +73,34 @@ class ReferenceGait:
 
     def joint_reference(self, phase: float) -> np.ndarray:
         """(12,) joint references (rad) at ``phase`` in [0, 1)."""
-        x, z = self.foot_targets(phase)
-        q1, q2 = leg_ik(x, z)
-        q = np.zeros((4, 3))
-        q[:, 1] = q1
-        q[:, 2] = q2
-        return q.reshape(12)
+        # Legs with the same PAIR_OFFSET share a phase, so two scalar IK solves in plain
+        # Python serve the four legs (the formulas of foot_targets and leg_ik).
+        out = np.zeros(12)
+        for off, legs in self._pairs:
+            q1, q2 = self._leg_reference((phase + off) % 1.0)
+            for leg in legs:
+                out[3 * leg + 1] = q1
+                out[3 * leg + 2] = q2
+        return out
+
+    def _leg_reference(self, p: float) -> tuple[float, float]:
+        """Hip pitch and knee (rad) of a leg at leg phase ``p`` in [0, 1)."""
+        half = self.step_length / 2
+        if p < 0.5:
+            s = p / 0.5
+            x = half - 2 * half * s
+            z = 0.0
+        else:
+            s = (p - 0.5) / 0.5
+            x = -half + 2 * half * (1 - math.cos(math.pi * s)) / 2
+            z = self.cfg.swing_height * math.sin(math.pi * s)
+        x += self.x0
+        z += self.z0
+        l1, l2 = robot.UPPER_LEG, robot.LOWER_LEG
+        c2 = min(1.0, max(-1.0, (x * x + z * z - l1 * l1 - l2 * l2) / (2 * l1 * l2)))
+        q2 = math.acos(c2)
+        q1 = math.atan2(x, -z) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
+        return q1, q2
 
     def joint_velocity(self, phase: float, dt: float = 1e-3) -> np.ndarray:
         """(12,) reference joint velocities (rad/s) by central differences."""

@@ -7,6 +7,7 @@ interpolation run inside MuJoCo at the physics rate.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -19,8 +20,8 @@ from melacli.env import layout, poses
 from melacli.env import rewards as R
 from melacli.env.config import EnvConfig
 from melacli.env.control import ActionFilter, reference_rate
-from melacli.env.gait import ReferenceGait, phase_vector
-from melacli.env.physics import Physics, rot_z
+from melacli.env.gait import ReferenceGait
+from melacli.env.physics import Physics, quat_to_mat, rot_z, yaw_of
 from melacli.env.tasks import default_env_config_dict, get_task
 
 
@@ -184,14 +185,24 @@ class LocomotionEnv(gym.Env):
     # --- observation and reward ---------------------------------------------------------------
     def _observation(self) -> np.ndarray:
         p = self.physics
+        d = p.data
         obs = np.empty(layout.OBS_DIM, dtype=np.float64)
         F = layout.FIELDS
-        obs[F["joint_pos"]] = p.joint_pos()
-        obs[F["gravity"]] = p.gravity_in_body()
-        obs[F["ang_vel"]] = p.base_ang_vel_body()
-        obs[F["lin_vel"]] = p.lin_vel_heading()
-        obs[F["phase"]] = phase_vector(self.phase)
-        obs[F["goal"]] = rot_z(p.yaw()).T @ (self.goal - p.base_pos()[:2])
+        a, b = p.idx.root_qpos, p.idx.root_qvel
+        quat = d.qpos[a + 3 : a + 7]
+        obs[F["joint_pos"]] = d.qpos[p.idx.qpos_joints]
+        obs[F["gravity"]] = -quat_to_mat(quat)[2]  # R^T [0, 0, -1]
+        obs[F["ang_vel"]] = d.qvel[b + 3 : b + 6]
+        yaw = yaw_of(quat)
+        c, s = math.cos(yaw), math.sin(yaw)
+        vx, vy, vz = d.qvel[b : b + 3].tolist()
+        bx, by = d.qpos[a : a + 2].tolist()
+        gx, gy = self.goal[0] - bx, self.goal[1] - by
+        ang = 2 * math.pi * self.phase
+        lv, ph, gl = F["lin_vel"].start, F["phase"].start, F["goal"].start
+        obs[lv], obs[lv + 1], obs[lv + 2] = c * vx + s * vy, -s * vx + c * vy, vz
+        obs[ph], obs[ph + 1] = math.sin(ang), math.cos(ang)
+        obs[gl], obs[gl + 1] = c * gx + s * gy, -s * gx + c * gy
         return (obs * self.mask).astype(np.float32)
 
     def desired_velocity(self) -> np.ndarray:
@@ -204,7 +215,8 @@ class LocomotionEnv(gym.Env):
                 return np.zeros(3)
             return np.array([*(self.cfg.goal_speed * delta / dist), 0.0])
         if self.spec_task.uses_gait:
-            return np.array([*(rot_z(p.yaw()) @ [self.cfg.gait.forward_speed, 0.0]), 0.0])
+            yaw, v = p.yaw(), self.cfg.gait.forward_speed
+            return np.array([math.cos(yaw) * v, math.sin(yaw) * v, 0.0])
         return np.zeros(3)
 
     def _reward_inputs(self, feet: np.ndarray, body: bool) -> R.RewardInputs:
@@ -213,11 +225,9 @@ class LocomotionEnv(gym.Env):
         gait = self.spec_task.uses_gait
         goal_dir = None
         if self.spec_task.uses_goal:
-            delta = np.array([*(self.goal - base[:2]), 0.0])
-            n = np.linalg.norm(delta)
-            world_dir = delta / n if n > 1e-9 else np.array([1.0, 0.0, 0.0])
-            from melacli.env.physics import quat_to_mat
-
+            dx, dy = float(self.goal[0] - base[0]), float(self.goal[1] - base[1])
+            n = math.hypot(dx, dy)
+            world_dir = np.array([dx / n, dy / n, 0.0]) if n > 1e-9 else np.array([1.0, 0.0, 0.0])
             goal_dir = quat_to_mat(p.base_quat()).T @ world_dir
         foot = p.foot_pos()
         return R.RewardInputs(

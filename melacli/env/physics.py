@@ -6,6 +6,7 @@ indexes qpos/qvel by number.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -54,20 +55,20 @@ class RobotIndex:
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
     """(4,) unit quaternion wxyz -> (3, 3) rotation matrix (body to world)."""
-    mat = np.empty(9)
-    mujoco.mju_quat2Mat(mat, np.asarray(q, dtype=np.float64))
-    return mat.reshape(3, 3)
+    mat = np.empty((3, 3))
+    mujoco.mju_quat2Mat(mat.reshape(9), np.ascontiguousarray(q, dtype=np.float64))
+    return mat
 
 
 def yaw_of(q: np.ndarray) -> float:
     """Heading (rad) of the body x axis projected on the ground plane."""
-    w, x, y, z = q
-    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+    w, x, y, z = q.tolist() if isinstance(q, np.ndarray) else q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def rot_z(yaw: float) -> np.ndarray:
     """(2, 2) planar rotation by ``yaw`` (rad)."""
-    c, s = np.cos(yaw), np.sin(yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
     return np.array([[c, -s], [s, c]])
 
 
@@ -79,6 +80,10 @@ class Physics:
         self.data = data if data is not None else mujoco.MjData(model)
         self.idx = RobotIndex.build(model)
         self._world_geom_mask = ~self.idx.robot_geom_mask
+        # per geom: -1 world, 0..3 foot index, 4 other robot geom
+        code = np.where(self.idx.robot_geom_mask, 4, -1)
+        code[self.idx.foot_geoms] = np.arange(len(self.idx.foot_geoms))
+        self._geom_code = code.tolist()
 
     # --- state ----------------------------------------------------------------------------
     def joint_pos(self) -> np.ndarray:
@@ -127,16 +132,22 @@ class Physics:
 
     def yaw_rate_world(self) -> float:
         """Yaw angular velocity about the world z axis (rad/s)."""
-        return float((quat_to_mat(self.base_quat()) @ self.base_ang_vel_body())[2])
+        a = self.idx.root_qvel
+        return float(quat_to_mat(self.base_quat())[2] @ self.data.qvel[a + 3 : a + 6])
 
     def gravity_in_body(self) -> np.ndarray:
         """(3,) unit gravity vector in the body frame; [0, 0, -1] when upright."""
-        return quat_to_mat(self.base_quat()).T @ np.array([0.0, 0.0, -1.0])
+        # R^T [0, 0, -1] is minus the last row of R
+        return -quat_to_mat(self.base_quat())[2]
 
     def lin_vel_heading(self) -> np.ndarray:
         """(3,) base velocity in the heading frame: R_z(yaw)^T v_world (m/s)."""
         v = self.base_lin_vel_world()
-        v[:2] = rot_z(self.yaw()).T @ v[:2]
+        yaw = self.yaw()
+        c, s = math.cos(yaw), math.sin(yaw)
+        vx, vy = float(v[0]), float(v[1])
+        v[0] = c * vx + s * vy
+        v[1] = -s * vx + c * vy
         return v
 
     def roll_pitch(self) -> tuple[float, float]:
@@ -148,7 +159,11 @@ class Physics:
 
     def tilt(self) -> float:
         """Angle between the body z axis and the world z axis (rad)."""
-        return float(np.arccos(np.clip(-self.gravity_in_body()[2], -1.0, 1.0)))
+        # -gravity_in_body()[2] is R[2, 2]
+        a = self.idx.root_qpos
+        w, x, y, z = self.data.qpos[a + 3 : a + 7].tolist()
+        r22 = w * w - x * x - y * y + z * z  # as mju_quat2Mat
+        return math.acos(min(1.0, max(-1.0, r22)))
 
     def foot_pos(self) -> np.ndarray:
         """(4, 3) foot centres in the world (m), order LEGS."""
@@ -171,28 +186,31 @@ class Physics:
     # --- contacts ---------------------------------------------------------------------------
     def contacts(self) -> tuple[np.ndarray, bool]:
         """Foot contacts (4,) bool and whether any non-foot robot geom touches the world."""
-        ncon = self.data.ncon
         feet = np.zeros(4, dtype=bool)
+        ncon = self.data.ncon
         if ncon == 0:
             return feet, False
-        g = self.data.contact.geom[:ncon]
-        rob = self.idx.robot_geom_mask[g]
-        world = self._world_geom_mask[g]
-        # pairs robot-world in either order
-        pair = (rob[:, 0] & world[:, 1]) | (rob[:, 1] & world[:, 0])
-        if not pair.any():
-            return feet, False
-        rg = np.where(rob[:, 0], g[:, 0], g[:, 1])[pair]
-        is_foot = self.idx.foot_geom_mask[rg]
-        for i, fg in enumerate(self.idx.foot_geoms):
-            feet[i] = bool(np.any(rg == fg))
-        return feet, bool(np.any(~is_foot))
+        code = self._geom_code
+        body = False
+        for g1, g2 in self.data.contact.geom[:ncon].tolist():
+            c1, c2 = code[g1], code[g2]
+            if (c1 < 0) == (c2 < 0):  # world-world or robot-robot
+                continue
+            c = c1 if c1 >= 0 else c2
+            if c == 4:
+                body = True
+            else:
+                feet[c] = True
+        return feet, body
 
     def is_finite(self) -> bool:
         """False if the state has NaN/inf or exploded velocities (a diverged simulation)."""
         d = self.data
-        ok = np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
-        return bool(ok and np.abs(d.qvel).max(initial=0.0) < 1e3)
+        # a NaN or inf anywhere makes the sum non-finite; one pass each instead of three
+        if not math.isfinite(float(np.add.reduce(d.qpos))):
+            return False
+        vmax = float(np.max(np.abs(d.qvel), initial=0.0))
+        return vmax < 1e3  # False for NaN too
 
     def instability_count(self) -> int:
         """How many times MuJoCo found a bad position, velocity or acceleration (NaN, inf or

@@ -6,6 +6,7 @@ The task reward is sum_k w_k r_k with the weights of table S4 (``EnvConfig.rewar
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -27,10 +28,17 @@ ALPHA = {
 }
 
 
+_DOWN = np.array([0.0, 0.0, -1.0])
+_FORWARD = np.array([1.0, 0.0, 0.0])
+
+
 def phi(x: np.ndarray | float, x_hat: np.ndarray | float, alpha: float) -> float:
     """Radial basis reward exp(alpha * ||x_hat - x||^2) (alpha < 0)."""
-    diff = np.asarray(x_hat, dtype=np.float64) - np.asarray(x, dtype=np.float64)
-    return float(np.exp(alpha * float(np.sum(diff * diff))))
+    if type(x) is float and type(x_hat) is float:  # scalar terms: plain Python is ~10x faster
+        d = x_hat - x
+        return math.exp(alpha * (d * d))
+    diff = np.subtract(x_hat, x, dtype=np.float64).ravel()
+    return math.exp(alpha * float(np.dot(diff, diff)))
 
 
 @dataclass
@@ -60,11 +68,11 @@ class RewardInputs:
 
 
 def base_pose(s: RewardInputs) -> float:
-    return phi(s.gravity_body, [0.0, 0.0, -1.0], ALPHA["base_pose"])
+    return phi(s.gravity_body, _DOWN, ALPHA["base_pose"])
 
 
 def base_height(s: RewardInputs) -> float:
-    return phi(s.base_height, s.target_height, ALPHA["base_height"])
+    return phi(float(s.base_height), float(s.target_height), ALPHA["base_height"])
 
 
 def base_velocity(s: RewardInputs) -> float:
@@ -81,7 +89,7 @@ def joint_velocity(s: RewardInputs) -> float:
 
 def foot_contact(s: RewardInputs) -> float:
     """Share of the four feet touching the ground (1 each foot in contact)."""
-    return float(np.mean(s.foot_contacts))
+    return np.count_nonzero(s.foot_contacts) / s.foot_contacts.size
 
 
 def body_contact(s: RewardInputs) -> float:
@@ -90,13 +98,13 @@ def body_contact(s: RewardInputs) -> float:
 
 
 def yaw_velocity(s: RewardInputs) -> float:
-    return phi(s.yaw_rate, 0.0, ALPHA["yaw_velocity"])
+    return phi(float(s.yaw_rate), 0.0, ALPHA["yaw_velocity"])
 
 
 def foot_clearance(s: RewardInputs) -> float:
     """Swing and stance: phi(1/4 sum_n (h_n - h_hat) v_n, 0): fast feet high, low feet still."""
     prod = (s.foot_height - s.swing_height)[:, None] * s.foot_vel
-    return phi(prod.mean(axis=0), 0.0, ALPHA["foot_clearance"])
+    return phi(np.add.reduce(prod, axis=0) / prod.shape[0], 0.0, ALPHA["foot_clearance"])
 
 
 def joint_reference(s: RewardInputs) -> float:
@@ -109,17 +117,18 @@ def contact_reference(s: RewardInputs) -> float:
     """Share of feet whose contact matches the reference gait's."""
     if s.contact_ref is None:
         return 0.0
-    return float(np.mean(s.foot_contacts == s.contact_ref))
+    return np.count_nonzero(s.foot_contacts == s.contact_ref) / s.contact_ref.size
 
 
 def foot_placement(s: RewardInputs) -> float:
-    return phi(s.foot_xy.mean(axis=0), s.base_xy, ALPHA["foot_placement"])
+    mean_xy = np.add.reduce(s.foot_xy, axis=0) / s.foot_xy.shape[0]
+    return phi(mean_xy, s.base_xy, ALPHA["foot_placement"])
 
 
 def heading(s: RewardInputs) -> float:
     if s.goal_dir_body is None:
         return 0.0
-    return phi(s.goal_dir_body, [1.0, 0.0, 0.0], ALPHA["heading"])
+    return phi(s.goal_dir_body, _FORWARD, ALPHA["heading"])
 
 
 def goal_position(s: RewardInputs) -> float:

@@ -56,6 +56,7 @@ class ObsSelect(nn.Module):
         self._slice: slice | None = None
         if idx == list(range(lo, lo + len(idx))):
             self._slice = slice(lo, lo + len(idx))
+        self._index: torch.Tensor
         self.register_buffer("_index", torch.tensor(idx, dtype=torch.long), persistent=False)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:

@@ -73,19 +73,33 @@ class ExpertBank(nn.Module):
     def blended_forward(self, x: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
         """The synthesised network (eq. 4-5) without building per-sample weights.
 
-        At each layer, ``(sum_n a_n W^n) h + sum_n a_n B^n = sum_n a_n (h W^n) + a @ B``: one
-        GEMM computes every expert's pre-activation on the shared blended input ``h``, then the
-        gate weights mix them. Shapes: ``x (B, in_dim), alpha (B, N) -> (B, 2 * act_dim)``
-        (linear output; the caller applies tanh to the mean).
+        The blend is linear in the parameters, so each layer is computed exactly in whichever of
+        two equivalent forms moves less data (neither builds a (B, in, out) tensor):
+
+        - narrow input (``in < out``, the first layer): scale the input by the gate,
+          ``z = [a_1 h, ..., a_N h]`` (B, N * in), then one GEMM with the experts' weights
+          stacked along the input, ``z @ [W^1; ...; W^N]`` = ``h (sum_n a_n W^n)``;
+        - otherwise: one GEMM gives every expert's pre-activation on the shared input,
+          ``P_n = h W^n`` (B, N, out), mixed by ``sum_n a_n P_n`` (a batched matmul).
+
+        The bias term is ``a @ [B^1; ...; B^N]``. Shapes: ``x (B, in_dim), alpha (B, N) ->
+        (B, 2 * act_dim)`` (linear output; the caller applies tanh to the mean).
         """
         h = x
         n = self.n_experts
         for i in range(self.n_layers):
             w = self.weights[i]  # (N, in, out)
             d_in, d_out = w.shape[1], w.shape[2]
-            pre = (h @ w.permute(1, 0, 2).reshape(d_in, n * d_out)).view(-1, n, d_out)
-            h = torch.bmm(alpha.unsqueeze(1).to(pre.dtype), pre).squeeze(1)  # (B, out)
-            h = h + alpha.to(pre.dtype) @ self.biases[i].to(pre.dtype)
+            if d_in < d_out:
+                a = alpha.to(h.dtype)
+                z = (a.unsqueeze(-1) * h.unsqueeze(1)).reshape(-1, n * d_in)
+                h = z @ w.reshape(n * d_in, d_out)
+                a = a.to(h.dtype)
+            else:
+                pre = (h @ w.permute(1, 0, 2).reshape(d_in, n * d_out)).view(-1, n, d_out)
+                a = alpha.to(pre.dtype)
+                h = torch.bmm(a.unsqueeze(1), pre).squeeze(1)  # (B, out)
+            h = h + a @ self.biases[i].to(h.dtype)
             if i < self.n_layers - 1:
                 h = torch.relu(h)
         return h

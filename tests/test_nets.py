@@ -1,0 +1,160 @@
+"""Networks: MELA equals the literal eq. 4-5 blend, MoE blends outputs, slots load exactly."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from melacli.env import layout
+from melacli.nets import ARCHITECTURES, ExpertMLP, MelaActor, MoeActor, TwinQ, build_actor
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small networks run fastest (and steadiest on a shared 2-core machine) on one thread."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+SMALL = {"n_experts": 4, "expert_hidden": (32, 16), "gate_hidden": (16, 16)}
+
+
+def _randomise(module: torch.nn.Module, seed: int) -> None:
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in module.parameters():
+            p.copy_(torch.randn(p.shape, generator=g) * 0.5)
+
+
+def _obs(batch: int = 32, seed: int = 0) -> torch.Tensor:
+    return torch.randn(batch, layout.OBS_DIM, generator=torch.Generator().manual_seed(seed))
+
+
+def test_mela_forward_equals_literal_blend() -> None:
+    actor = build_actor("mela", seed=0, **SMALL)
+    assert isinstance(actor, MelaActor)
+    _randomise(actor, 1)
+    obs = _obs()
+    fast, literal = actor(obs), actor.literal_forward(obs)
+    torch.testing.assert_close(fast.mean, literal.mean, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(fast.log_std, literal.log_std, atol=1e-5, rtol=1e-5)
+    assert fast.gate is not None and fast.gate.shape == (32, 4)
+    torch.testing.assert_close(fast.gate.sum(-1), torch.ones(32))
+
+
+def test_mela_literal_blend_by_hand_for_paper_sizes() -> None:
+    """Eq. 4-5 written out with explicit loops over the experts, 8 experts of 2x256."""
+    actor = build_actor("mela", seed=3)
+    obs = _obs(4)
+    alpha = actor.gate_weights(obs)
+    x = obs[:, layout.EXPERT_SLICE]
+    bank = actor.experts
+    for b in range(obs.shape[0]):
+        h = x[b]
+        for i in range(bank.n_layers):
+            w = sum(alpha[b, n] * bank.weights[i][n] for n in range(8))
+            bias = sum(alpha[b, n] * bank.biases[i][n] for n in range(8))
+            h = h @ w + bias
+            if i < bank.n_layers - 1:
+                h = torch.relu(h)
+        out = actor(obs[b : b + 1])
+        torch.testing.assert_close(out.mean[0], h[:12], atol=1e-5, rtol=1e-5)
+
+
+def test_moe_forward_equals_weighted_sum_of_expert_outputs() -> None:
+    actor = build_actor("moe", seed=0, **SMALL)
+    assert isinstance(actor, MoeActor)
+    _randomise(actor, 2)
+    obs = _obs()
+    alpha = actor.gate_weights(obs)
+    x = obs[:, layout.EXPERT_SLICE]
+    blended = sum(alpha[:, n : n + 1] * actor.experts.expert(n)(x) for n in range(4))
+    mean, log_std = actor.split_output(blended)
+    out = actor(obs)
+    torch.testing.assert_close(out.mean, mean, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out.log_std, log_std, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("arch", ["mela", "moe"])
+def test_one_hot_gate_reproduces_the_selected_expert(arch: str) -> None:
+    actor = build_actor(arch, seed=0, **SMALL)
+    _randomise(actor.experts, 4)
+    obs = _obs()
+    x = obs[:, layout.EXPERT_SLICE]
+    one_hot = torch.zeros(32, 4)
+    one_hot[:, 2] = 1.0
+    if arch == "mela":
+        out = actor.experts.blended_forward(x, one_hot)
+    else:
+        out = torch.einsum("bn,nbo->bo", one_hot, actor.experts.all_outputs(x))
+    torch.testing.assert_close(out, actor.experts.expert(2)(x), atol=1e-5, rtol=1e-5)
+
+
+def test_load_expert_copies_exactly_into_its_slot() -> None:
+    actor = build_actor("mela", seed=0, **SMALL)
+    before = [w.detach().clone() for w in actor.experts.weights]
+    mlp = ExpertMLP(layout.EXPERT_DIM, layout.ACT_DIM, (32, 16))
+    _randomise(mlp, 5)
+    actor.load_expert(1, mlp)
+    for i, layer in enumerate(mlp.layers):
+        assert torch.equal(actor.experts.weights[i][1], layer.weight.T)
+        assert torch.equal(actor.experts.biases[i][1], layer.bias)
+        for n in (0, 2, 3):
+            assert torch.equal(actor.experts.weights[i][n], before[i][n])
+    x = _obs()[:, layout.EXPERT_SLICE]
+    assert torch.equal(actor.experts.expert(1)(x), mlp(x))
+    with pytest.raises(ValueError):
+        actor.load_expert(0, ExpertMLP(layout.EXPERT_DIM, layout.ACT_DIM, (32, 32)))
+    with pytest.raises(IndexError):
+        actor.load_expert(4, mlp)
+
+
+def test_stage1_expert_actor_transfers_into_mela() -> None:
+    """A stage-1 'expert' actor's network loads into a slot; one-hot gate then matches it."""
+    expert = build_actor("expert", seed=7, expert_hidden=(32, 16))
+    mela = build_actor("mela", seed=0, **SMALL)
+    mela.load_expert(3, expert.net)
+    obs = _obs()
+    one_hot = torch.zeros(32, 4)
+    one_hot[:, 3] = 1.0
+    out = mela.experts.blended_forward(obs[:, layout.EXPERT_SLICE], one_hot)
+    mean, log_std = mela.split_output(out)
+    ref = expert(obs)
+    torch.testing.assert_close(mean, ref.mean, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(log_std, ref.log_std, atol=1e-6, rtol=1e-6)
+
+
+@pytest.mark.parametrize("arch", ARCHITECTURES)
+def test_shapes_bounds_and_initial_log_std(arch: str) -> None:
+    actor = build_actor(arch, seed=0, **({} if arch == "expert" else SMALL))
+    obs = _obs(16)
+    mean, log_std, gate = actor(obs)
+    assert mean.shape == (16, 12) and log_std.shape == (16, 12)
+    assert (gate is None) == (arch == "expert")
+    # initial sigma just below the 0.5 upper bound
+    assert torch.all(log_std <= math.log(0.5)) and torch.all(log_std > math.log(0.45))
+    _randomise(actor, 6)
+    with torch.no_grad():
+        _, log_std, _ = actor(obs * 100)
+    assert torch.all(log_std >= math.log(0.2)) and torch.all(log_std <= math.log(0.5))
+
+
+def test_build_actor_spec_rebuilds_and_seed_fixes_weights() -> None:
+    a = build_actor("mela", seed=11, **SMALL)
+    b = build_actor(**a.spec, seed=11)
+    for pa, pb in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+    assert a.spec["gate_index"] == layout.GATE_INDEX.tolist()
+    with pytest.raises(ValueError, match="unknown actor"):
+        build_actor("transformer")
+
+
+def test_twin_q_shapes_and_independence() -> None:
+    q = TwinQ(25, 12, (16, 16))
+    q1, q2 = q(_obs(8), torch.zeros(8, 12))
+    assert q1.shape == (8,) and q2.shape == (8,)
+    assert not torch.equal(q1, q2)

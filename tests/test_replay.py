@@ -1,0 +1,72 @@
+"""Replay buffer: circular overwrite, sampling from the filled part, exact state round trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from melacli.replay import ReplayBuffer
+
+
+def _fill(buf: ReplayBuffer, start: int, k: int) -> None:
+    ids = np.arange(start, start + k, dtype=np.float32)
+    buf.add_batch(
+        obs=np.repeat(ids[:, None], buf.obs_dim, 1),
+        action=np.repeat(ids[:, None], buf.act_dim, 1),
+        reward=ids,
+        next_obs=np.repeat(ids[:, None] + 0.5, buf.obs_dim, 1),
+        done=(ids % 2 == 0),
+    )
+
+
+def test_circular_overwrite_keeps_the_newest() -> None:
+    buf = ReplayBuffer(10, obs_dim=3, act_dim=2)
+    _fill(buf, 0, 7)
+    assert len(buf) == 7
+    _fill(buf, 7, 6)  # 13 written, capacity 10: ids 3..12 remain
+    assert len(buf) == 10 and buf.ptr == 3
+    assert sorted(buf.data["reward"].tolist()) == list(range(3, 13))
+    assert buf.data["reward"][:3].tolist() == [10, 11, 12]
+    _fill(buf, 13, 25)  # more than the capacity at once
+    assert sorted(buf.data["reward"].tolist()) == list(range(28, 38))
+
+
+def test_sampling_stays_in_the_filled_part_and_rows_stay_aligned() -> None:
+    buf = ReplayBuffer(100, obs_dim=3, act_dim=2, seed=1)
+    _fill(buf, 0, 5)
+    batch = buf.sample(256)
+    r = batch["reward"].numpy()
+    assert set(r.tolist()) <= set(range(5)) and len(set(r.tolist())) == 5
+    assert batch["obs"].shape == (256, 3) and batch["done"].shape == (256,)
+    np.testing.assert_array_equal(batch["obs"][:, 0].numpy(), r)
+    np.testing.assert_array_equal(batch["next_obs"][:, 2].numpy(), r + 0.5)
+    np.testing.assert_array_equal(batch["done"].numpy(), (r % 2 == 0).astype(np.float32))
+
+
+def test_state_round_trip_gives_the_same_next_samples(tmp_path) -> None:
+    buf = ReplayBuffer(20, obs_dim=3, act_dim=2, seed=2)
+    _fill(buf, 0, 27)
+    buf.sample(8)
+    state = buf.state_dict()
+    np.savez(tmp_path / "replay.npz", **{k: v for k, v in state.items() if k != "rng"})
+    loaded = dict(np.load(tmp_path / "replay.npz"))
+    loaded["rng"] = state["rng"]
+    other = ReplayBuffer(20, obs_dim=3, act_dim=2, seed=99)
+    other.load_state_dict(loaded)
+    for _ in range(3):
+        a, b = buf.sample(16), other.sample(16)
+        for k in a:
+            assert np.array_equal(a[k].numpy(), b[k].numpy())
+    _fill(buf, 27, 4)
+    _fill(other, 27, 4)
+    assert np.array_equal(buf.data["reward"], other.data["reward"])
+
+
+def test_errors() -> None:
+    buf = ReplayBuffer(4, obs_dim=3, act_dim=2)
+    with pytest.raises(ValueError, match="empty"):
+        buf.sample(1)
+    with pytest.raises(ValueError, match="rows"):
+        buf.add_batch(np.zeros((2, 3)), np.zeros((3, 2)), np.zeros(2), np.zeros((2, 3)), [0, 0])
+    with pytest.raises(ValueError, match="capacity"):
+        ReplayBuffer(5, 3, 2).load_state_dict(buf.state_dict())

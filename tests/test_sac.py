@@ -1,0 +1,267 @@
+"""SAC: log-prob, smoothing loss, learning a tiny reach task, determinism, exact resume."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from melacli.errors import MelaError
+from melacli.nets import build_actor
+from melacli.replay import ReplayBuffer
+from melacli.sac import (
+    SAC,
+    SACConfig,
+    make_actor,
+    sample_action,
+    smoothing_loss,
+    tanh_gaussian_log_prob,
+)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small networks run fastest (and steadiest on a shared 2-core machine) on one thread."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+SMALL_NET = {"expert_hidden": (32, 32)}
+
+
+def test_tanh_gaussian_log_prob_matches_torch_distributions() -> None:
+    g = torch.Generator().manual_seed(0)
+    mean = torch.randn(64, 12, generator=g) * 2
+    log_std = torch.empty(64, 12).uniform_(math.log(0.2), math.log(0.5), generator=g)
+    u = mean + log_std.exp() * torch.randn(64, 12, generator=g) * 3  # reach the tails too
+    dist = torch.distributions.TransformedDistribution(
+        torch.distributions.Normal(mean, log_std.exp()),
+        [torch.distributions.TanhTransform(cache_size=1)],
+    )
+    a = torch.tanh(u)
+    keep = a.abs().max(-1).values < 0.999  # torch's atanh round trip is inexact near +-1
+    ref = dist.log_prob(a).sum(-1)
+    ours = tanh_gaussian_log_prob(u, mean, log_std)
+    torch.testing.assert_close(ours[keep], ref[keep], atol=1e-3, rtol=1e-4)
+    # by hand for one entry
+    m, s, x = 0.3, 0.4, 0.7
+    by_hand = -0.5 * ((x - m) / s) ** 2 - math.log(s) - 0.5 * math.log(2 * math.pi)
+    by_hand -= math.log(1 - math.tanh(x) ** 2)
+    value = tanh_gaussian_log_prob(
+        torch.tensor([[x]]), torch.tensor([[m]]), torch.tensor([[math.log(s)]])
+    )
+    assert value.item() == pytest.approx(by_hand, abs=1e-5)
+    action, lp = sample_action(mean, log_std, torch.Generator().manual_seed(1))
+    assert action.abs().max() < 1 and lp.shape == (64,)
+
+
+def test_smoothing_loss_by_hand() -> None:
+    low = torch.tensor([-1.0, 0.0])
+    high = torch.tensor([1.0, 2.0])
+    mean_action = torch.tensor([[0.0, 0.0], [1.0, -1.0]])  # references (0, 1) and (1, 0) rad
+    q = torch.tensor([[0.3, 1.4], [1.0, 0.0]])  # errors (-0.3, -0.4) -> 0.5 and 0
+    assert smoothing_loss(mean_action, q, low, high).item() == pytest.approx(0.25)
+
+
+def test_smoothing_loss_enters_the_actor_loss_with_its_coefficient() -> None:
+    actor = build_actor("expert", seed=0, **SMALL_NET)
+    on = SAC(SACConfig(critic_hidden=(16,)), actor, seed=0)
+    batch = _robot_batch(32)
+    m = on.update(batch)
+    assert m["loss/smoothing"] > 0
+    off = SAC(SACConfig(critic_hidden=(16,), smoothing_coef=0.0), build_actor("expert"), seed=0)
+    assert off.update(batch)["loss/smoothing"] == 0.0
+
+
+# --------------------------------------------------------------------------------- learning
+
+
+class ReachEnv:
+    """K parallel 2-D point masses: obs (pos, target) in [-1, 1]^4, pos += 0.2 * action.
+
+    Reward -||pos - target|| (m) after each move; episodes of 10 steps end by time limit only.
+    """
+
+    horizon = 10
+    step_size = 0.2
+
+    def __init__(self, k: int, seed: int) -> None:
+        self.k = k
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self) -> np.ndarray:
+        self.pos = self.rng.uniform(-1, 1, (self.k, 2))
+        self.target = self.rng.uniform(-1, 1, (self.k, 2))
+        self.t = 0
+        return self.obs()
+
+    def obs(self) -> np.ndarray:
+        return np.concatenate([self.pos, self.target], 1).astype(np.float32)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        self.pos = self.pos + self.step_size * np.clip(action, -1, 1)
+        self.t += 1
+        reward = -np.linalg.norm(self.pos - self.target, axis=1)
+        return self.obs(), reward.astype(np.float32), self.t >= self.horizon
+
+
+def _evaluate(policy, seed: int = 123, k: int = 256) -> float:
+    env = ReachEnv(k, seed)
+    obs, ret, end = env.reset(), np.zeros(k), False
+    while not end:
+        obs, r, end = env.step(policy(obs))
+        ret += r
+    return float(ret.mean())
+
+
+def test_sac_learns_the_reach_task() -> None:
+    cfg = SACConfig(
+        lr=1e-3,
+        gamma=0.9,
+        tau=0.01,
+        batch_size=128,
+        warmup=400,
+        smoothing_coef=0.0,
+        log_std_min=-5.0,
+        log_std_max=0.5,
+        init_alpha=0.1,
+        critic_hidden=(64, 64),
+    )
+    actor = build_actor(
+        "expert",
+        act_dim=2,
+        expert_hidden=(64, 64),
+        expert_index=slice(0, 4),
+        log_std_min=cfg.log_std_min,
+        log_std_max=cfg.log_std_max,
+        seed=0,
+    )
+    sac = SAC(cfg, actor, obs_dim=4, act_dim=2, seed=0, joint_pos_slice=None)
+    buf = ReplayBuffer(20_000, obs_dim=4, act_dim=2, seed=0)
+    env = ReachEnv(8, seed=0)
+    rng = np.random.default_rng(0)
+    obs = env.reset()
+    for _ in range(2_000 // env.k):
+        if len(buf) < cfg.warmup:
+            action = rng.uniform(-1, 1, (env.k, 2)).astype(np.float32)
+        else:
+            action = sac.act(obs)
+        next_obs, reward, end = env.step(action)
+        buf.add_batch(obs, action, reward, next_obs, np.zeros(env.k))  # time limit: bootstrap
+        obs = env.reset() if end else next_obs
+        if len(buf) >= cfg.warmup:
+            for _ in range(4):
+                metrics = sac.update(buf.sample(cfg.batch_size))
+    assert all(math.isfinite(v) for v in metrics.values())
+
+    learned = _evaluate(lambda o: sac.act(o, deterministic=True))
+    random_ = _evaluate(lambda o: rng.uniform(-1, 1, (o.shape[0], 2)))
+    still = _evaluate(lambda o: np.zeros((o.shape[0], 2)))
+    greedy = _evaluate(lambda o: np.clip((o[:, 2:] - o[:, :2]) / 0.2, -1, 1))
+    # hand-derived: standing still costs 10 * E||p - g|| ~ -10.4, the greedy controller ~ -2.2
+    assert still < -9 and greedy > -3.5
+    assert learned > random_ + 3.0
+    assert learned > still + 0.7 * (greedy - still), (learned, still, greedy)
+
+
+# --------------------------------------------------------------------------------- determinism
+
+
+def _robot_batch(b: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "obs": torch.randn(b, 25, generator=g),
+        "action": torch.rand(b, 12, generator=g) * 2 - 1,
+        "reward": torch.rand(b, generator=g),
+        "next_obs": torch.randn(b, 25, generator=g),
+        "done": (torch.rand(b, generator=g) < 0.1).float(),
+    }
+
+
+def _make(arch: str, seed: int, **cfg_kw) -> SAC:
+    kw = {"n_experts": 2, "gate_hidden": (8,)} if arch != "expert" else {}
+    actor = build_actor(arch, seed=seed, expert_hidden=(16, 16), **kw)
+    return SAC(SACConfig(critic_hidden=(16, 16), **cfg_kw), actor, seed=seed)
+
+
+def _params(sac: SAC) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in [*sac.actor.parameters(), *sac.critic.parameters()]]
+
+
+@pytest.mark.parametrize("arch", ["expert", "mela", "moe"])
+def test_same_seed_gives_bitwise_identical_updates(arch: str) -> None:
+    a, b = _make(arch, 5), _make(arch, 5)
+    for i in range(4):
+        batch = _robot_batch(32, seed=i)
+        assert a.update(batch) == b.update(batch)
+    for pa, pb in zip(_params(a), _params(b), strict=True):
+        assert torch.equal(pa, pb)
+    c = _make(arch, 6)
+    assert c.update(_robot_batch(32)) != _make(arch, 5).update(_robot_batch(32))
+
+
+def test_state_dict_round_trip_continues_the_same_run() -> None:
+    a = _make("mela", 1)
+    for i in range(3):
+        a.update(_robot_batch(32, seed=i))
+    buffer = io.BytesIO()
+    torch.save(a.state_dict(), buffer)
+    buffer.seek(0)
+    b = _make("mela", 2)  # different initial weights and RNG, all overwritten by the load
+    b.load_state_dict(torch.load(buffer, weights_only=True))
+    obs = _robot_batch(4, seed=9)["obs"].numpy()
+    np.testing.assert_array_equal(a.act(obs, deterministic=True), b.act(obs, deterministic=True))
+    np.testing.assert_array_equal(a.act(obs), b.act(obs))  # same sampling RNG state
+    for i in range(3, 6):
+        batch = _robot_batch(32, seed=i)
+        assert a.update(batch) == b.update(batch)
+    for pa, pb in zip(_params(a), _params(b), strict=True):
+        assert torch.equal(pa, pb)
+    assert b.n_updates == 6
+
+
+def test_bf16_autocast_update_runs_and_keeps_fp32_weights() -> None:
+    sac = _make("mela", 0, autocast_bf16=True)
+    m = sac.update(_robot_batch(64))
+    assert all(math.isfinite(v) for v in m.values())
+    assert all(p.dtype == torch.float32 for p in sac.actor.parameters())
+
+
+def test_config_validation_and_make_actor() -> None:
+    with pytest.raises(ValueError):
+        SACConfig(log_std_min=0.0, log_std_max=-1.0)
+    with pytest.raises(ValueError):
+        SACConfig(gamma=1.5)
+    with pytest.raises(ValueError):
+        SACConfig(lr_typo=1.0)  # type: ignore[call-arg]
+    cfg = SACConfig(log_std_min=-3.0, log_std_max=0.0, actor_hidden=(16,), critic_hidden=(8,))
+    with pytest.raises(ValueError, match="log-std bounds"):
+        SAC(cfg, build_actor("expert"))
+    sac = SAC(cfg, make_actor(cfg, "moe", n_experts=2, seed=0), seed=0)
+    assert sac.actor.spec["expert_hidden"] == [16] and sac.target_entropy == -12.0
+
+
+def test_act_shapes_and_range() -> None:
+    sac = _make("expert", 0)
+    one = sac.act(np.zeros(25, np.float32))
+    many = sac.act(np.zeros((3, 25), np.float32), deterministic=True)
+    assert one.shape == (12,) and many.shape == (3, 12)
+    assert np.all(np.abs(one) <= 1) and many.dtype == np.float32
+
+
+def test_fractional_updates_per_step_carry_over() -> None:
+    sac = _make("expert", 0, updates_per_step=0.25)
+    assert [sac.num_updates_for(1) for _ in range(8)] == [0, 0, 0, 1, 0, 0, 0, 1]
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_cuda_without_cuda_is_a_mela_error() -> None:
+    with pytest.raises(MelaError, match="CUDA is not available"):
+        SAC(SACConfig(device="cuda"), build_actor("expert"))
+    with pytest.raises(MelaError, match="not a torch device"):
+        SAC(SACConfig(device="tpu9"), build_actor("expert"))

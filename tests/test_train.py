@@ -1,0 +1,398 @@
+"""Training runs end to end on tiny configs: run folder contents, exact checkpoint round trip,
+exact resume, Ctrl-C, seeding, and the stage-2 initialisation from two stage-1 experts."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import signal
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from helpers_train import (
+    assert_same_state,
+    copy_run,
+    interrupt_at,
+    shared_run,
+    shared_trainer,
+    tiny_cfg,
+    train_tiny,
+)
+
+from melacli import __version__, robot
+from melacli.checkpoint import load_checkpoint, load_policy, make_meta, save_policy
+from melacli.env import layout
+from melacli.errors import MelaError
+from melacli.nets import build_actor
+from melacli.pretrain import cotrain, cotrain_actor, resume
+from melacli.trainer import SAC_METRICS
+
+LOSS_COLUMNS = list(SAC_METRICS)
+EVAL_COLUMNS = ["eval/return", "eval/step_reward", "eval/success", "eval/length", "eval/stand_time"]
+
+
+@pytest.fixture(autouse=True)
+def _restore_torch_threads():
+    """The trainer sets torch's thread count (train.torch_threads); put it back afterwards."""
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+def read_rows(run: Path) -> tuple[list[str], list[dict[str, str]]]:
+    with open(run / "metrics.csv", newline="") as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+        return list(reader.fieldnames or []), rows
+
+
+def deterministic_actions(actor: torch.nn.Module, obs: torch.Tensor) -> torch.Tensor:
+    with torch.no_grad():
+        return torch.tanh(actor(obs)[0])
+
+
+def probe_obs(n: int = 64, seed: int = 0) -> torch.Tensor:
+    return torch.from_numpy(np.random.default_rng(seed).normal(size=(n, layout.OBS_DIM))).float()
+
+
+# ------------------------------------------------------------------------------ run folder
+def test_pretrain_run_folder_holds_every_artifact() -> None:
+    run = shared_run("fall-recovery")
+    for name in (
+        "config.json",
+        "meta.json",
+        "metrics.csv",
+        "checkpoint.pt",
+        "policy.pt",
+        "learning_curve.png",
+    ):
+        assert (run / name).is_file(), name
+    assert not [p.name for p in run.iterdir() if ".tmp" in p.name], "temporary files left over"
+
+    cfg = tiny_cfg("fall-recovery")
+    assert json.loads((run / "config.json").read_text()) == cfg.model_dump(mode="json")
+
+    meta = json.loads((run / "meta.json").read_text())
+    assert meta["kind"] == "pretrain"
+    assert meta["stage"] == "fall-recovery"
+    assert meta["task"] == "fall-recovery"
+    assert meta["mela_version"] == __version__
+    obs = meta["observation"]
+    assert obs["dim"] == layout.OBS_DIM
+    assert obs["fields"] == {k: [s.start, s.stop] for k, s in layout.FIELDS.items()}
+    assert len(obs["names"]) == layout.OBS_DIM
+    act = meta["action"]
+    assert act["dim"] == layout.ACT_DIM
+    assert act["joints"] == list(robot.JOINT_NAMES)
+    np.testing.assert_array_equal(act["low_rad"], robot.ACTION_LOW)
+    np.testing.assert_array_equal(act["high_rad"], robot.ACTION_HIGH)
+    spec = meta["actor"]
+    assert spec["arch"] == "expert"
+    assert spec["expert_hidden"] == [32, 32]
+    assert spec == build_actor(**spec).spec
+
+    cols, rows = read_rows(run)
+    reward_cols = [c for c in cols if c.startswith("reward/")]
+    assert reward_cols, "no reward term columns"
+    assert cols == (
+        ["samples", "wall_s", "samples_per_s", "updates", "episodes", "train/return"]
+        + ["train/length", "train/step_reward"]
+        + reward_cols
+        + LOSS_COLUMNS
+        + EVAL_COLUMNS
+    )
+    assert not [c for c in cols if c.startswith("gate/")]
+    assert [int(r["samples"]) for r in rows] == [100, 200, 300, 400]
+    # updates start at the step that reaches the warmup (100), one per sample (2 envs)
+    assert [int(r["updates"]) for r in rows] == [2, 102, 202, 302]
+    for r in rows:
+        for c in ["wall_s", "train/step_reward", *reward_cols, *LOSS_COLUMNS]:
+            assert np.isfinite(float(r[c])), (r["samples"], c)
+        evaluated = int(r["samples"]) % 200 == 0  # train.eval_every=200
+        assert (r["eval/return"] != "") == evaluated, r["samples"]
+    assert float(rows[-1]["eval/length"]) == 25  # a 1 s episode at 25 Hz
+
+    png = (run / "learning_curve.png").read_bytes()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n")
+    from PIL import Image
+
+    with Image.open(run / "learning_curve.png") as im:
+        im.verify()
+
+    ckpt = load_checkpoint(run)
+    assert ckpt["samples"] == 400
+    assert ckpt["sac"]["n_updates"] == 302
+    _, blob = load_policy(run)
+    assert blob["meta"]["stage"] == "fall-recovery"
+    assert blob["config"] == cfg.model_dump(mode="json")
+
+
+# ----------------------------------------------------------------------- checkpoint round trip
+def test_load_policy_reproduces_the_trained_actor_exactly(tmp_path: Path) -> None:
+    trainer = shared_trainer("fall-recovery")
+    run = shared_run("fall-recovery")
+    obs = torch.cat([probe_obs(), torch.from_numpy(load_checkpoint(run)["replay"]["obs"][:64])])
+    want = deterministic_actions(trainer.actor, obs)
+
+    actor, blob = load_policy(run)
+    assert not actor.training
+    assert torch.equal(deterministic_actions(actor, obs), want)
+    assert_same_state(actor.state_dict(), trainer.actor.state_dict())
+
+    # the policy file alone, away from its run folder, is enough
+    alone = tmp_path / "elsewhere" / "expert.pt"
+    alone.parent.mkdir()
+    shutil.copy(run / "policy.pt", alone)
+    actor2, blob2 = load_policy(alone, expect_arch="expert")
+    assert torch.equal(deterministic_actions(actor2, obs), want)
+    assert blob2["meta"] == blob["meta"]
+    # and so is the SAC agent's own deterministic action
+    assert np.array_equal(trainer.sac.act(obs.numpy(), deterministic=True), want.numpy())
+
+    with pytest.raises(MelaError, match="expected 'mela'"):
+        load_policy(alone, expect_arch="mela")
+
+
+# ------------------------------------------------------------------------------------ resume
+def _assert_same_training_state(a: dict[str, Any], b: dict[str, Any]) -> None:
+    assert a["samples"] == b["samples"]
+    for k in ("actor", "critic", "critic_target"):
+        assert_same_state(a["sac"][k], b["sac"][k])
+    assert torch.equal(a["sac"]["log_alpha"], b["sac"]["log_alpha"])
+    assert a["sac"]["n_updates"] == b["sac"]["n_updates"]
+    assert a["sac"]["update_credit"] == b["sac"]["update_credit"]
+    assert torch.equal(a["sac"]["generator"], b["sac"]["generator"])
+    for opt in ("actor_opt", "critic_opt", "alpha_opt"):
+        sa, sb = a["sac"][opt]["state"], b["sac"][opt]["state"]
+        assert sa.keys() == sb.keys()
+        for p in sa:
+            assert_same_state(sa[p], sb[p])
+    ra, rb = a["replay"], b["replay"]
+    assert (ra["ptr"], ra["size"]) == (rb["ptr"], rb["size"])
+    assert ra["rng"] == rb["rng"]
+    for k in ("obs", "action", "reward", "next_obs", "done"):
+        np.testing.assert_array_equal(ra[k], rb[k], err_msg=f"replay {k}")
+    assert a["rng"] == b["rng"]
+    va, vb = a["venv"], b["venv"]
+    np.testing.assert_array_equal(va["obs"], vb["obs"])
+    np.testing.assert_array_equal(va["episode_return"], vb["episode_return"])
+    np.testing.assert_array_equal(va["episode_length"], vb["episode_length"])
+    for ea, eb in zip(va["envs"], vb["envs"]):
+        np.testing.assert_array_equal(ea["physics"], eb["physics"])
+        assert ea["rng"] == eb["rng"]
+        assert (ea["t"], ea["steps"], ea["init_pose"]) == (eb["t"], eb["steps"], eb["init_pose"])
+
+
+def _assert_same_metrics(a: Path, b: Path) -> None:
+    """Every metrics column but the timings is the same, row by row."""
+    cols_a, rows_a = read_rows(a)
+    cols_b, rows_b = read_rows(b)
+    assert cols_a == cols_b
+    assert len(rows_a) == len(rows_b)
+    for ra, rb in zip(rows_a, rows_b):
+        for c in cols_a:
+            if c not in ("wall_s", "samples_per_s"):
+                assert ra[c] == rb[c], (ra["samples"], c)
+
+
+# 0.84 s episodes (21 steps) so that both the interruption (150 steps) and the end of the
+# short run (100 steps) fall in the middle of episodes; 300 is not a checkpoint boundary.
+MID_EPISODE = "env.episode_s=0.84"
+# random warmup actions until 250 samples: the short run (200) stops in the warmup
+RESUME = (MID_EPISODE, "sac.warmup=250")
+
+
+@pytest.mark.parametrize("how", ["sigint", "extend"])
+def test_resume_continues_the_run_exactly(tmp_path: Path, how: str) -> None:
+    straight = shared_run("fall-recovery", *RESUME)
+    run = tmp_path / "b"
+    if how == "sigint":  # Ctrl-C at 300 of 400 samples
+        res = train_tiny("fall-recovery", run, *RESUME, report=interrupt_at(300))
+        assert res.interrupted and res.samples == 300
+    else:  # a shorter run whose total_samples is then raised to the straight run's
+        res = train_tiny("fall-recovery", run, *RESUME, "train.total_samples=200")
+        assert not res.interrupted and res.samples == 200
+        cfg = json.loads((run / "config.json").read_text())
+        cfg["train"]["total_samples"] = 400
+        (run / "config.json").write_text(json.dumps(cfg))
+    assert load_checkpoint(run)["samples"] == res.samples
+
+    res = resume(run)
+    assert res.samples == 400 and not res.interrupted
+    _assert_same_training_state(load_checkpoint(straight), load_checkpoint(run))
+    _assert_same_metrics(straight, run)
+    a, _ = load_policy(straight)
+    b, _ = load_policy(run)
+    assert_same_state(a.state_dict(), b.state_dict())
+
+
+def test_ctrl_c_saves_a_resumable_run(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    before = signal.getsignal(signal.SIGINT)
+    # interrupted at 100 samples, before the first periodic checkpoint (200)
+    res = train_tiny("fall-recovery", run, "train.total_samples=200", report=interrupt_at(100))
+    assert signal.getsignal(signal.SIGINT) is before, "SIGINT handler not restored"
+    assert res.interrupted
+    assert res.samples == 100
+    assert res.run_dir == run
+    ckpt = load_checkpoint(run)
+    assert ckpt["samples"] == 100
+    actor, _ = load_policy(run)
+    assert_same_state(actor.state_dict(), ckpt["sac"]["actor"])
+    _, rows = read_rows(run)
+    assert [int(r["samples"]) for r in rows] == [100]
+
+    res = resume(run)
+    assert not res.interrupted and res.samples == 200
+    assert load_checkpoint(run)["samples"] == 200
+    _, rows = read_rows(run)
+    assert [int(r["samples"]) for r in rows] == [100, 200]
+
+
+def test_resume_of_a_folder_without_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
+    run = copy_run(shared_run("fall-recovery"), tmp_path / "run")
+    (run / "checkpoint.pt").unlink()
+    with pytest.raises(MelaError, match="--resume: .* no checkpoint.pt"):
+        resume(run)
+    with pytest.raises(MelaError, match="--resume: .* no meta.json"):
+        resume(tmp_path / "missing")
+
+
+# ----------------------------------------------------------------------------------- seeding
+SHORT = "train.total_samples=200"
+
+
+def test_same_seed_gives_the_same_run(tmp_path: Path) -> None:
+    a = shared_run("fall-recovery", SHORT)
+    train_tiny("fall-recovery", tmp_path / "b", SHORT)
+    _assert_same_metrics(a, tmp_path / "b")
+    _assert_same_training_state(load_checkpoint(a), load_checkpoint(tmp_path / "b"))
+
+
+def test_env_threads_do_not_change_the_run(tmp_path: Path) -> None:
+    a = shared_run("fall-recovery", SHORT)
+    train_tiny("fall-recovery", tmp_path / "b", SHORT, "train.n_threads=2")
+    _assert_same_training_state(load_checkpoint(a), load_checkpoint(tmp_path / "b"))
+
+
+def test_different_seeds_give_different_runs(tmp_path: Path) -> None:
+    a = shared_run("fall-recovery", SHORT)
+    train_tiny("fall-recovery", tmp_path / "b", SHORT, "train.seed=1")
+    _, rows_a = read_rows(a)
+    _, rows_b = read_rows(tmp_path / "b")
+    for c in ("loss/critic", "loss/actor", "train/step_reward"):
+        assert [r[c] for r in rows_a] != [r[c] for r in rows_b], c
+    pa, pb = load_policy(a)[0].state_dict(), load_policy(tmp_path / "b")[0].state_dict()
+    assert all(not torch.equal(pa[k], pb[k]) for k in pa if k.endswith("weight"))
+    ra, rb = load_checkpoint(a)["replay"], load_checkpoint(tmp_path / "b")["replay"]
+    assert not np.array_equal(ra["action"], rb["action"])
+
+
+# ------------------------------------------------------------------------ stage-2 initialisation
+def _expert_policy(folder: Path, stage: str, seed: int) -> Path:
+    """A stage-1 run folder holding only policy.pt of a random (32, 32) expert."""
+    cfg = tiny_cfg(stage)
+    actor = build_actor("expert", expert_hidden=(32, 32), seed=seed)
+    meta = make_meta("pretrain", stage, cfg.model_dump(mode="json"), actor.spec)
+    folder.mkdir(parents=True)
+    save_policy(folder / "policy.pt", actor, meta, cfg.model_dump(mode="json"))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def experts(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("experts")
+    return _expert_policy(root / "fall", "fall-recovery", 1), _expert_policy(
+        root / "trot", "trotting", 2
+    )
+
+
+@pytest.mark.parametrize("arch", ["mela", "moe"])
+@pytest.mark.parametrize("n", [4, 8])
+def test_cotrain_actor_copies_half_the_experts_from_each(
+    experts: tuple[Path, Path], arch: str, n: int
+) -> None:
+    fall, trot = experts
+    cfg = tiny_cfg("cotrain", f'architecture="{arch}"', f"experts={n}")
+    actor, meta = cotrain_actor(cfg, fall, trot)
+    assert actor.spec["arch"] == arch and actor.spec["n_experts"] == n
+    src = {"fall": load_policy(fall)[0].net, "trot": load_policy(trot)[0].net}
+    bank = actor.experts
+    for k in range(n):
+        net = src["fall" if k < n // 2 else "trot"]
+        other = src["trot" if k < n // 2 else "fall"]
+        for i, layer in enumerate(net.layers):
+            assert torch.equal(bank.weights[i][k], layer.weight.T), (k, i)
+            assert torch.equal(bank.biases[i][k], layer.bias), (k, i)
+        assert not torch.equal(bank.weights[0][k], other.layers[0].weight.T)
+        # the bank's copy behaves as the stage-1 expert
+        x = probe_obs(8)[:, layout.EXPERT_SLICE]
+        with torch.no_grad():
+            assert torch.equal(bank.expert(k)(x), net(x))
+    assert meta["init"]["experts_from_fall_recovery"] == list(range(n // 2))
+    assert meta["init"]["experts_from_trotting"] == list(range(n // 2, n))
+    assert meta["init"]["fall_recovery"] == str(fall.resolve())
+    # the gate keeps the seeded random initialisation: same seed, same gate
+    again, _ = cotrain_actor(cfg, fall, trot)
+    assert_same_state(again.gate.state_dict(), actor.gate.state_dict())
+
+
+def test_cotrain_actor_rejects_odd_n_swapped_stages_and_other_sizes(
+    experts: tuple[Path, Path],
+) -> None:
+    fall, trot = experts
+    with pytest.raises(MelaError, match="experts: 5 must be even"):
+        cotrain_actor(tiny_cfg("cotrain", "experts=5"), fall, trot)
+    cfg = tiny_cfg("cotrain", "experts=4")
+    with pytest.raises(MelaError, match="--fall-recovery: .*'trotting' expert"):
+        cotrain_actor(cfg, trot, fall)
+    with pytest.raises(MelaError, match="--trotting: .*'fall-recovery' expert"):
+        cotrain_actor(cfg, fall, fall)
+    with pytest.raises(MelaError, match="sac.actor_hidden"):
+        cotrain_actor(tiny_cfg("cotrain", "experts=4", "sac.actor_hidden=[16,16]"), fall, trot)
+    with pytest.raises(MelaError, match="--trotting: .*no such run folder"):
+        cotrain_actor(cfg, fall, trot.parent / "missing")
+
+
+def test_tiny_cotrain_run_logs_the_gate(tmp_path: Path) -> None:
+    fall = shared_run("fall-recovery")  # a trained stage-1 run folder
+    trot = shared_run("trotting", SHORT)
+    cfg = tiny_cfg("cotrain", "experts=4", 'architecture="mela"', SHORT)
+    res = cotrain(cfg, fall, trot, tmp_path, tmp_path / "co")
+    assert res.samples == 200 and not res.interrupted
+    meta = json.loads((tmp_path / "co" / "meta.json").read_text())
+    assert meta["kind"] == "cotrain" and meta["task"] == "target-following"
+    assert meta["init"]["experts_from_trotting"] == [2, 3]
+    cols, rows = read_rows(tmp_path / "co")
+    gate_cols = ["gate/w0", "gate/w1", "gate/w2", "gate/w3", "gate/entropy"]
+    assert set(gate_cols) <= set(cols)
+    assert [int(r["samples"]) for r in rows] == [100, 200]
+    for r in rows:
+        w = [float(r[f"gate/w{i}"]) for i in range(4)]
+        assert sum(w) == pytest.approx(1.0, abs=1e-5)
+        assert 0.0 <= float(r["gate/entropy"]) <= float(r["gate/entropy_max"]) + 1e-6
+        assert float(r["gate/entropy_max"]) == pytest.approx(np.log(4), rel=1e-5)
+    actor, blob = load_policy(tmp_path / "co", expect_arch="mela")
+    assert blob["meta"]["kind"] == "cotrain"
+    assert actor.spec["n_experts"] == 4
+
+
+@pytest.mark.parametrize("arch", ["mela", "moe"])
+def test_cotrain_resume_continues_the_run_exactly(tmp_path: Path, arch: str) -> None:
+    fall = shared_run("fall-recovery")
+    trot = shared_run("trotting", SHORT)
+    extra = ("experts=4", f'architecture="{arch}"', SHORT, "train.log_every=50", MID_EPISODE)
+    cotrain(tiny_cfg("cotrain", *extra), fall, trot, tmp_path, tmp_path / "a")
+    cfg = tiny_cfg("cotrain", *extra)
+    res = cotrain(cfg, fall, trot, tmp_path, tmp_path / "b", report=interrupt_at(150))
+    assert res.interrupted and res.samples == 150
+    res = resume(tmp_path / "b")
+    assert res.samples == 200 and not res.interrupted
+    meta = json.loads((tmp_path / "b" / "meta.json").read_text())
+    assert meta["init"]["experts_from_fall_recovery"] == [0, 1]
+    _assert_same_training_state(load_checkpoint(tmp_path / "a"), load_checkpoint(tmp_path / "b"))
+    _assert_same_metrics(tmp_path / "a", tmp_path / "b")
