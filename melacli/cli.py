@@ -188,6 +188,74 @@ def env_watch(
     console.print(f"wrote {path}")
 
 
+# ------------------------------------------------------------------------------------------- bench
+def _save_bench(out: Path | None, name: str, rows: list[dict[str, Any]]) -> None:
+    if out is not None:
+        from melacli.checkpoint import atomic_write_json
+
+        atomic_write_json(out, {"bench": name, "version": __version__, "rows": rows})
+        console.print(f"wrote {out}")
+
+
+@bench_app.command("env")
+@user_errors
+def bench_env_cmd(
+    task: Annotated[str, typer.Option(help="task whose env is timed")] = "trotting",
+    n_envs: Annotated[int, typer.Option(min=1, help="environments in the batch")] = 8,
+    repeats: Annotated[int, typer.Option(min=1, help="interleaved repeats (median)")] = 5,
+    seconds: Annotated[float, typer.Option(min=0.1, help="seconds per measurement")] = 1.0,
+    out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
+) -> None:
+    """Policy steps/s of the env against raw mj_step(nstep=40), 1 and 2 threads, same run."""
+    from melacli.bench.env import bench_env
+    from melacli.env.tasks import get_task
+
+    get_task(task)
+    with console.status("timing environments..."):
+        rows = bench_env(task, n_envs=n_envs, repeats=repeats, seconds=seconds)
+    cols = ["name", "threads", "n_envs", "steps_per_s", "ratio", "cpu", "spread", "target"]
+    console.print(
+        table(f"bench env: {task}, {repeats} repeats", cols, [[r[c] for c in cols] for r in rows])
+    )
+    _save_bench(out, "env", rows)
+
+
+@bench_app.command("learner")
+@user_errors
+def bench_learner_cmd(
+    repeats: Annotated[int, typer.Option(min=1, help="round-robin repeats (median)")] = 3,
+    seconds: Annotated[float, typer.Option(min=0.2, help="seconds per measurement")] = 2.0,
+    experts: Annotated[int, typer.Option(min=2, help="experts of the MELA/MoE actors")] = 8,
+    threads: Annotated[int | None, typer.Option(min=1, help="torch threads (default: all)")] = None,
+    device: Annotated[str, typer.Option(help="cpu or cuda")] = "cpu",
+    out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
+) -> None:
+    """Sample-updates/s of one SAC update: plain fp32 batch 256 vs mela's expert, MELA, MoE."""
+    from melacli.bench.learner import bench_learner
+
+    with console.status("timing SAC updates...") as status:
+        rows = bench_learner(
+            repeats=repeats,
+            seconds=seconds,
+            device=device,
+            experts=experts,
+            threads=threads,
+            progress=lambda msg: status.update(msg),
+        )
+    cols = [
+        "name",
+        "arch",
+        "batch",
+        "dtype",
+        "updates_per_s",
+        "sample_updates_per_s",
+        "ratio",
+        "cost_vs_expert",
+    ]
+    console.print(table(f"bench learner ({device})", cols, [[r[c] for c in cols] for r in rows]))
+    _save_bench(out, "learner", rows)
+
+
 # ------------------------------------------------------------------------------------ training
 PresetOpt = Annotated[
     str, typer.Option("--preset", help="preset name (see `mela presets list`) or .toml")

@@ -24,6 +24,8 @@ def table(title: str, columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> 
 
 def fmt(v: Any) -> str:
     """Short display form of a value: floats with 4 significant digits."""
+    if v is None:
+        return "-"
     if isinstance(v, bool):
         return str(v).lower()
     if isinstance(v, float):

@@ -32,6 +32,9 @@ class TrainConfig(StrictModel):
     checkpoint_every: int = Field(50_000, ge=1, description="checkpoint every this many samples")
     log_every: int = Field(5000, ge=1, description="write a metrics row every this many samples")
     seed: int = Field(0, ge=0, description="seed of environments, networks and replay")
+    overlap: bool = Field(
+        True, description="run SAC updates in a learner thread while the envs step (same results)"
+    )
     torch_threads: int = Field(
         1, ge=1, le=256, description="torch intra-op threads (1: the env threads use the rest)"
     )

@@ -300,6 +300,9 @@ class SAC:
         self.alpha_opt = _adam([self.log_alpha], cfg, self.device, 0.0)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
+        # acting draws its own noise, so acting and updating may run in different threads
+        self.act_generator = torch.Generator(device=self.device)
+        self.act_generator.manual_seed(seed + 1_000_003)
         self.smoothing_on = cfg.smoothing_coef > 0 and joint_pos_slice is not None
         self.joint_pos_slice = joint_pos_slice
         if self.smoothing_on:
@@ -361,17 +364,23 @@ class SAC:
     # ---------------------------------------------------------------------------- acting
 
     @torch.no_grad()
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        """Actions in [-1, 1] for ``obs`` (B, obs_dim) or (obs_dim,); same leading shape out."""
+    def act(
+        self, obs: np.ndarray, deterministic: bool = False, actor: Actor | None = None
+    ) -> np.ndarray:
+        """Actions in [-1, 1] for ``obs`` (B, obs_dim) or (obs_dim,); same leading shape out.
+
+        ``actor``: act with this network instead of the learner's (e.g. a copy used while the
+        learner updates in another thread); the noise comes from ``act_generator`` either way.
+        """
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
         single = x.dim() == 1
         if single:
             x = x.unsqueeze(0)
-        mean, log_std, _ = self.actor(x)
+        mean, log_std, _ = (actor if actor is not None else self.actor)(x)
         if deterministic:
             a = torch.tanh(mean)
         else:
-            a, _ = sample_action(mean, log_std, self.generator)
+            a, _ = sample_action(mean, log_std, self.act_generator)
         out = a.cpu().numpy().astype(np.float32)
         return out[0] if single else out
 
@@ -449,6 +458,7 @@ class SAC:
             "alpha_opt": self.alpha_opt.state_dict(),
             "log_alpha": self.log_alpha.detach().clone(),
             "generator": self.generator.get_state(),
+            "act_generator": self.act_generator.get_state(),
             "n_updates": self.n_updates,
             "update_credit": self._update_credit,
         }
@@ -464,5 +474,6 @@ class SAC:
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         self.generator.set_state(state["generator"].cpu())
+        self.act_generator.set_state(state["act_generator"].cpu())
         self.n_updates = int(state["n_updates"])
         self._update_credit = float(state["update_credit"])

@@ -8,9 +8,11 @@ checkpoint and the current policy, and return normally, so ``--resume RUN`` cont
 from __future__ import annotations
 
 import contextlib
+import copy
 import signal
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -152,6 +154,15 @@ class Trainer:
         self.meta = make_meta(kind, stage, self.config_dict, actor.spec) | (extra_meta or {})
         self.last_eval: dict[str, float] = {}
         self.columns = self._columns()
+        # acting uses a copy of the actor, so the learner can update in its own thread while the
+        # envs step (the same order of operations either way: results do not depend on it)
+        self.acting = copy.deepcopy(self.actor).requires_grad_(False)
+        self._acting_params = list(self.acting.parameters()) + list(self.acting.buffers())
+        self._learner_params = list(self.actor.parameters()) + list(self.actor.buffers())
+        self._learner = (
+            ThreadPoolExecutor(1, thread_name_prefix="mela-learner") if t.overlap else None
+        )
+        self.pending = 0
 
     def _columns(self) -> list[str]:
         cols = ["samples", "wall_s", "samples_per_s", "updates", "episodes", "train/return"]
@@ -183,6 +194,7 @@ class Trainer:
             "rng": self.rng.bit_generator.state,
             "venv": v.get_state(),
             "last_eval": self.last_eval,
+            "pending_updates": self.pending,
             "torch_rng": torch.get_rng_state(),
         }
 
@@ -193,6 +205,9 @@ class Trainer:
         self._load_replay(s["replay"])
         self.rng.bit_generator.state = s["rng"]
         obs = self.venv.set_state(s["venv"])
+        self.pending = int(s.get("pending_updates", 0))
+        with torch.no_grad():
+            torch._foreach_copy_(self._acting_params, self._learner_params)
         self.last_eval = dict(s.get("last_eval", {}))
         torch.set_rng_state(s["torch_rng"])
         return obs
@@ -216,6 +231,30 @@ class Trainer:
         """Checkpoint (resume state) and the current policy, both atomically."""
         atomic_torch_save(self.run_dir / "checkpoint.pt", self.state_dict(obs))
         save_policy(self.run_dir / "policy.pt", self.actor, self.meta, self.config_dict)
+
+    # --- learner thread ------------------------------------------------------------------------
+    def _updates(self, k: int) -> list[dict[str, float]]:
+        """``k`` SAC updates on batches from the replay (its contents fixed meanwhile)."""
+        bs = self.cfg.sac.batch_size
+        return [self.sac.update(self.replay.sample(bs)) for _ in range(k)]
+
+    def _start_updates(self, k: int) -> Future[list[dict[str, float]]] | list[dict[str, float]]:
+        """Run ``k`` updates in the learner thread (``train.overlap``) or right away."""
+        if k == 0:
+            return []
+        if self._learner is None:
+            return self._updates(k)
+        return self._learner.submit(self._updates, k)
+
+    def _finish_updates(
+        self, job: Future[list[dict[str, float]]] | list[dict[str, float]]
+    ) -> list[dict[str, float]]:
+        """Wait for the updates and copy the new actor weights into the acting copy."""
+        out = job.result() if isinstance(job, Future) else job
+        if out:
+            with torch.no_grad():
+                torch._foreach_copy_(self._acting_params, self._learner_params)
+        return out
 
     # --- loop ----------------------------------------------------------------------------------
     def run(
@@ -248,8 +287,14 @@ class Trainer:
                 if self.samples < cfg.sac.warmup:
                     actions = self.rng.uniform(-1.0, 1.0, (n, 12)).astype(np.float32)
                 else:
-                    actions = self.sac.act(obs)
+                    actions = self.sac.act(obs, actor=self.acting)
+                # the updates owed by the previous step run while the envs step this one
+                job = self._start_updates(self.pending)
                 next_obs, reward, term, trunc, info = self.venv.step(actions)
+                for m in self._finish_updates(job):
+                    for k in SAC_METRICS:
+                        if k in m:
+                            acc.setdefault(k, []).append(m[k])
                 self.replay.add_batch(obs, actions, reward, info["final_obs"], term)
                 obs = next_obs
                 self.samples += n
@@ -260,12 +305,11 @@ class Trainer:
                 if done.any():
                     ep_returns.extend(info["episode_return"][done].tolist())
                     ep_lengths.extend(info["episode_length"][done].tolist())
-                if self.samples >= cfg.sac.warmup and len(self.replay) >= cfg.sac.batch_size:
-                    for _ in range(self.sac.num_updates_for(n)):
-                        m = self.sac.update(self.replay.sample(cfg.sac.batch_size))
-                        for k in SAC_METRICS:
-                            if k in m:
-                                acc.setdefault(k, []).append(m[k])
+                ready = self.samples >= cfg.sac.warmup and len(self.replay) >= cfg.sac.batch_size
+                self.pending = self.sac.num_updates_for(n) if ready else 0
+                if self.samples >= t.total_samples and self.pending:
+                    self._finish_updates(self._start_updates(self.pending))
+                    self.pending = 0
                 if self.samples >= next_eval or self.samples >= t.total_samples:
                     self.last_eval = evaluate(self.actor, self.task, cfg.env, t.eval_episodes)
                     next_eval += t.eval_every
@@ -309,6 +353,8 @@ class Trainer:
             self.wall_s = time.perf_counter() - start
             self.save(obs)
         writer.close()
+        if self._learner is not None:
+            self._learner.shutdown()
         plot_learning_curve(self.run_dir, self._title(), t.epoch_samples)
         self.venv.close()
         return TrainResult(self.run_dir, self.samples, interrupted, self.wall_s, self.last_eval)

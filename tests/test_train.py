@@ -107,10 +107,17 @@ def test_pretrain_run_folder_holds_every_artifact() -> None:
     )
     assert not [c for c in cols if c.startswith("gate/")]
     assert [int(r["samples"]) for r in rows] == [100, 200, 300, 400]
-    # updates start at the step that reaches the warmup (100), one per sample (2 envs)
-    assert [int(r["updates"]) for r in rows] == [2, 102, 202, 302]
+    # updates are owed from the step that reaches the warmup (100), one per sample (2 envs);
+    # they run while the envs take the next step (one step of lag), and the last ones are
+    # flushed before the final row
+    assert [int(r["updates"]) for r in rows] == [0, 100, 200, 302]
     for r in rows:
-        for c in ["wall_s", "train/step_reward", *reward_cols, *LOSS_COLUMNS]:
+        cols_here = ["wall_s", "train/step_reward", *reward_cols]
+        if int(r["updates"]) > 0:
+            cols_here += LOSS_COLUMNS
+        else:
+            assert all(r[c] == "" for c in LOSS_COLUMNS), r["samples"]
+        for c in cols_here:
             assert np.isfinite(float(r[c])), (r["samples"], c)
         evaluated = int(r["samples"]) % 200 == 0  # train.eval_every=200
         assert (r["eval/return"] != "") == evaluated, r["samples"]
