@@ -32,6 +32,7 @@ class ActionFilter:
         self.b = b.astype(np.float64)
         self.a = a.astype(np.float64)
         self.dim = dim
+        self._b0, self._b1, self._a1 = float(self.b[0]), float(self.b[1]), float(self.a[1])
         self._x = np.zeros(dim)
         self._y = np.zeros(dim)
 
@@ -42,7 +43,7 @@ class ActionFilter:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Filter one sample ``x`` (12,); returns the filtered (12,)."""
-        y = self.b[0] * x + self.b[1] * self._x - self.a[1] * self._y
+        y = self._b0 * x + self._b1 * self._x - self._a1 * self._y
         self._x = np.array(x, dtype=np.float64)
         self._y = y
         return y.copy()

@@ -39,6 +39,11 @@ def make_config(task: str, config: EnvConfig | dict[str, Any] | None) -> EnvConf
     return EnvConfig.model_validate(data)
 
 
+_ZERO3 = np.zeros(3)
+_ZERO4 = np.zeros(4)
+_ZERO42 = np.zeros((4, 2))
+
+
 class LocomotionEnv(gym.Env):
     """Jueying on MuJoCo for one task of ``melacli.env.tasks.TASKS``.
 
@@ -77,6 +82,18 @@ class LocomotionEnv(gym.Env):
         self._width, self._height = width, height
         self._renderer: mujoco.Renderer | None = None
         self._acts = self.physics.idx.actuators
+        # the actuators are usually 0..11 in joint order: then plain slices replace fancy indexing
+        n_act = len(self._acts)
+        self._act_index: slice | np.ndarray = (
+            slice(0, n_act) if np.array_equal(self._acts, np.arange(n_act)) else self._acts
+        )
+        self._ref_mid = (robot.ACTION_HIGH + robot.ACTION_LOW) / 2
+        self._ref_half = (robot.ACTION_HIGH - robot.ACTION_LOW) / 2
+        self._rate_limit = float(self.cfg.speed_limit)
+        self._filter_on = bool(self.cfg.filter_enabled)
+        self._tilt_limit = float(np.deg2rad(self.cfg.max_tilt_deg))
+        self._end_on_contact = bool(self.cfg.terminate_on_body_contact)
+        self._end_on_tilt = bool(self.cfg.terminate_on_tilt)
         self.t = 0.0
         self.steps = 0
         self.phase0 = 0.0
@@ -150,12 +167,11 @@ class LocomotionEnv(gym.Env):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        ref = robot.action_to_reference(a)
-        target = self.filter(ref) if self.cfg.filter_enabled else ref
+        ref = self._ref_mid + a * self._ref_half  # = robot.action_to_reference(a)
+        target = self.filter(ref) if self._filter_on else ref
         d = self.physics.data
-        d.ctrl[self._acts] = reference_rate(
-            target, d.act[self._acts], self.period, self.cfg.speed_limit
-        )
+        ia = self._act_index
+        d.ctrl[ia] = reference_rate(target, d.act[ia], self.period, self._rate_limit)
         mujoco.mj_step(self.model, d, nstep=self.n_substeps)
         self.t += self.period
         self.steps += 1
@@ -167,10 +183,8 @@ class LocomotionEnv(gym.Env):
         feet, body = self.physics.contacts()
         inputs = self._reward_inputs(feet, body)
         reward, terms = R.compute(inputs, self.weights)
-        terminated = False
-        if self.cfg.terminate_on_body_contact and body:
-            terminated = True
-        if self.cfg.terminate_on_tilt and self.physics.tilt() > np.deg2rad(self.cfg.max_tilt_deg):
+        terminated = self._end_on_contact and body
+        if self._end_on_tilt and not terminated and self.physics.tilt() > self._tilt_limit:
             terminated = True
         info = {
             "diverged": False,
@@ -220,37 +234,41 @@ class LocomotionEnv(gym.Env):
         return np.zeros(3)
 
     def _reward_inputs(self, feet: np.ndarray, body: bool) -> R.RewardInputs:
+        """The quantities the weighted reward terms read; those of terms with zero weight are
+        not computed (left at zero) to keep the step cheap."""
         p = self.physics
+        w = self.weights
         base = p.base_pos()
-        gait = self.spec_task.uses_gait
         goal_dir = None
-        if self.spec_task.uses_goal:
+        if "heading" in w:
             dx, dy = float(self.goal[0] - base[0]), float(self.goal[1] - base[1])
             n = math.hypot(dx, dy)
             world_dir = np.array([dx / n, dy / n, 0.0]) if n > 1e-9 else np.array([1.0, 0.0, 0.0])
             goal_dir = quat_to_mat(p.base_quat()).T @ world_dir
-        foot = p.foot_pos()
+        clearance = "foot_clearance" in w
+        placement = "foot_placement" in w
+        phase = self.phase
         return R.RewardInputs(
             gravity_body=p.gravity_in_body(),
             base_height=float(base[2]),
             base_vel=p.base_lin_vel_world(),
-            base_vel_target=self.desired_velocity(),
+            base_vel_target=self.desired_velocity() if "base_velocity" in w else _ZERO3,
             joint_torque=p.joint_torque(),
             joint_vel=p.joint_vel(),
             joint_pos=p.joint_pos(),
             foot_contacts=feet,
             body_contact=body,
-            yaw_rate=p.yaw_rate_world(),
-            foot_height=p.foot_height(),
-            foot_vel=p.foot_vel_world(),
+            yaw_rate=p.yaw_rate_world() if "yaw_velocity" in w else 0.0,
+            foot_height=p.foot_height() if clearance else _ZERO4,
+            foot_vel=p.foot_vel_world() if clearance else _ZERO42,
             base_xy=base[:2],
-            foot_xy=foot[:, :2],
+            foot_xy=p.foot_pos()[:, :2] if placement else _ZERO42,
             target_height=self.cfg.target_height,
             swing_height=self.cfg.gait.swing_height,
-            joint_pos_ref=self.gait.joint_reference(self.phase) if gait else None,
-            contact_ref=self.gait.contact_reference(self.phase) if gait else None,
+            joint_pos_ref=self.gait.joint_reference(phase) if "joint_reference" in w else None,
+            contact_ref=self.gait.contact_reference(phase) if "contact_reference" in w else None,
             goal_dir_body=goal_dir,
-            goal_xy=self.goal if self.spec_task.uses_goal else None,
+            goal_xy=self.goal if "goal_position" in w else None,
         )
 
     # --- exact save / restore (resumable training) -------------------------------------------
