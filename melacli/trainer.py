@@ -105,6 +105,15 @@ def evaluate(
     }
 
 
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far (MiB; Linux reports KiB, macOS bytes)."""
+    import resource
+    import sys
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
+
+
 def gate_stats(actor: torch.nn.Module, obs: np.ndarray) -> dict[str, float]:
     """Per-expert mean gate weight and mean entropy on ``obs`` (B, 25); {} for an expert."""
     with torch.no_grad():
@@ -165,7 +174,8 @@ class Trainer:
         self.pending = 0
 
     def _columns(self) -> list[str]:
-        cols = ["samples", "wall_s", "samples_per_s", "updates", "episodes", "train/return"]
+        cols = ["samples", "wall_s", "samples_per_s", "peak_rss_mb", "updates", "episodes"]
+        cols += ["train/return"]
         cols += ["train/length", "train/step_reward"]
         cols += [f"reward/{k}" for k in self.venv.reward_names]
         cols += list(SAC_METRICS)
@@ -324,6 +334,7 @@ class Trainer:
                         "wall_s": self.wall_s,
                         "samples_per_s": (self.samples - interval_s0)
                         / max(now - interval_t0, 1e-9),
+                        "peak_rss_mb": peak_rss_mb(),
                         "updates": self.sac.n_updates,
                         "episodes": len(ep_returns),
                         "train/return": float(np.mean(ep_returns)) if ep_returns else None,

@@ -99,7 +99,8 @@ def test_pretrain_run_folder_holds_every_artifact() -> None:
     reward_cols = [c for c in cols if c.startswith("reward/")]
     assert reward_cols, "no reward term columns"
     assert cols == (
-        ["samples", "wall_s", "samples_per_s", "updates", "episodes", "train/return"]
+        ["samples", "wall_s", "samples_per_s", "peak_rss_mb", "updates", "episodes"]
+        + ["train/return"]
         + ["train/length", "train/step_reward"]
         + reward_cols
         + LOSS_COLUMNS
@@ -202,7 +203,7 @@ def _assert_same_metrics(a: Path, b: Path) -> None:
     assert len(rows_a) == len(rows_b)
     for ra, rb in zip(rows_a, rows_b):
         for c in cols_a:
-            if c not in ("wall_s", "samples_per_s"):
+            if c not in ("wall_s", "samples_per_s", "peak_rss_mb"):
                 assert ra[c] == rb[c], (ra["samples"], c)
 
 
