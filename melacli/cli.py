@@ -367,5 +367,14 @@ def cotrain(
     _finish(res, "cotrain")
 
 
+def _register_plugins() -> None:
+    """Commands defined in their own modules (export, analyze, eval)."""
+    from melacli import cli_analysis
+
+    cli_analysis.register(app)
+
+
+_register_plugins()
+
 if __name__ == "__main__":  # pragma: no cover
     app()
