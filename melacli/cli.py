@@ -369,8 +369,9 @@ def cotrain(
 
 def _register_plugins() -> None:
     """Commands defined in their own modules (export, analyze, eval)."""
-    from melacli import cli_analysis
+    from melacli import cli_analysis, cli_eval
 
+    cli_eval.register(app)
     cli_analysis.register(app)
 
 

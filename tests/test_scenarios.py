@@ -1,0 +1,263 @@
+"""The scenario registry: every scenario builds and runs; each disturbance happens when and as
+specified (box speed and aim, exactly 1 s of zero motor torque, mass, friction, cliff, seesaw,
+gravel collision bits); targets move as stated; parameter errors are one-line MelaErrors."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from melacli import robot
+from melacli.baseline import BaselineController
+from melacli.env.locomotion import LocomotionEnv
+from melacli.errors import MelaError
+from melacli.evaluate import run_episode
+from melacli.scenarios import (
+    BOX_BODY,
+    SCENARIOS,
+    get_scenario,
+    leg_actuators,
+    robot_mass,
+    select,
+)
+
+SHORT = ["episode_s=0.4"]  # 10 policy steps
+
+
+def make(name: str, overrides: list[str], seed: int = 0):
+    """(scenario, params, env after reset and begin, per-episode state)."""
+    s = get_scenario(name)
+    p = s.params(overrides)
+    env = LocomotionEnv(s.task, s.env_config(p), model=s.build_model(p, np.random.default_rng(0)))
+    env.reset(seed=seed, options=s.reset_options(p, 0))
+    state: dict = {}
+    s.begin(env, p, state)
+    return s, p, env, state
+
+
+def step(s, p, env, state, policy, obs=None):
+    s.hook(env, env.t, p, state)
+    a, _ = policy.act(obs if obs is not None else np.zeros(25, np.float32), env)
+    return env.step(a)
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_every_scenario_runs_with_finite_metrics(name: str) -> None:
+    s = SCENARIOS[name]
+    extra = ["n_stones=30"] if name == "gravel" else []
+    res = run_episode(s, s.params(SHORT + extra), BaselineController(), seed=0, episode=0)
+    assert not res.diverged
+    assert len(res.trace) == 10
+    for k, a in res.trace.data.items():
+        assert np.isfinite(np.asarray(a, dtype=float)).all(), k
+    for k in ("forward_speed_m_s", "yaw_rate_rad_s", "torque_saturation", "return"):
+        assert math.isfinite(res.metrics[k]), k
+    assert isinstance(res.success, bool)
+    assert s.success_rule  # every scenario states its rule
+
+
+def test_same_seed_same_episode() -> None:
+    s = SCENARIOS["rough-planks"]
+    p = s.params(SHORT)
+    a = run_episode(s, p, BaselineController(), seed=3, episode=1)
+    b = run_episode(s, p, BaselineController(), seed=3, episode=1)
+    for k in a.trace.data:
+        np.testing.assert_array_equal(a.trace[k], b.trace[k])
+    c = run_episode(s, p, BaselineController(), seed=4, episode=1)
+    assert not np.array_equal(a.trace["base_pos"], c.trace["base_pos"])
+
+
+def test_box_reaches_8_m_s_toward_the_trunk_at_at_s_and_hits_it() -> None:
+    s, p, env, state = make("box-impact", ["at_s=0.2", "episode_s=1.0"])
+    m, d = env.model, env.physics.data
+    box = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, BOX_BODY)
+    assert m.body_mass[box] == pytest.approx(20.0)
+    box_geom = int(np.flatnonzero(m.geom_bodyid == box)[0])
+    trunk_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "trunk_geom")
+    pol = BaselineController()
+    pol.reset(env)
+    launched_at, hit_at = None, None
+    for _ in range(25):
+        t = env.t
+        s.hook(env, t, p, state)
+        if launched_at is None and state.get("launched"):
+            launched_at = t
+            to_trunk = env.physics.base_pos() - d.xpos[box]
+            u = to_trunk / np.linalg.norm(to_trunk)
+            v = d.qvel[m.jnt_dofadr[m.body_jntadr[box]] :][:3]
+            assert v @ u == pytest.approx(8.0, abs=1e-9)
+            assert np.linalg.norm(v) == pytest.approx(8.0, abs=1e-9)
+            assert abs(d.xpos[box][2] - env.physics.base_pos()[2]) < 1e-9  # trunk height
+        a, _ = pol.act(np.zeros(25, np.float32), env)
+        env.step(a)
+        pairs = {tuple(sorted(g)) for g in d.contact.geom[: d.ncon].tolist()}
+        if hit_at is None and tuple(sorted((box_geom, trunk_geom))) in pairs:
+            hit_at = env.t
+    assert launched_at == pytest.approx(0.2)
+    assert hit_at is not None and hit_at - 0.2 <= 0.12  # 0.3 m gap at 8 m/s: ~40 ms
+
+
+@pytest.mark.parametrize("legs", ["front", "rear"])
+def test_motor_failure_is_zero_torque_for_exactly_1_s(legs: str) -> None:
+    s, p, env, state = make(f"motor-failure-{legs}", ["at_s=0.12", "episode_s=1.6"])
+    m, d = env.model, env.physics.data
+    ids = leg_actuators(m, legs)
+    others = np.setdiff1d(env.physics.idx.actuators, ids)
+    pol = BaselineController()
+    pol.reset(env)
+    off_steps = []
+    physics_steps_off = 0
+    for k in range(int(round(1.6 / env.period))):
+        s.hook(env, env.t, p, state)
+        off = bool(np.all(m.actuator_gainprm[ids, 0] == 0) and np.all(m.actuator_biasprm[ids] == 0))
+        assert np.all(m.actuator_gainprm[others, 0] == robot.KP)
+        if off:
+            off_steps.append(k)
+            assert d.time == pytest.approx(0.12 + (len(off_steps) - 1) * env.period)
+        before = int(round(d.time / env.model.opt.timestep))
+        a, _ = pol.act(np.zeros(25, np.float32), env)
+        env.step(a)
+        if off:
+            physics_steps_off += int(round(d.time / env.model.opt.timestep)) - before
+            assert np.all(d.actuator_force[ids] == 0.0)
+        else:
+            assert np.all(m.actuator_gainprm[ids, 0] == robot.KP)
+    assert off_steps == list(range(3, 28))  # policy steps 3..27: t in [0.12, 1.12)
+    assert physics_steps_off == 1000  # 1 s at 1 kHz, exactly
+
+
+def test_motor_failure_times_must_lie_on_the_policy_grid() -> None:
+    with pytest.raises(MelaError, match="multiple of the 0.04 s"):
+        get_scenario("motor-failure-front").params(["at_s=0.05"])
+    with pytest.raises(MelaError, match="duration_s"):
+        get_scenario("motor-failure-rear").params(["duration_s=1.01"])
+
+
+@pytest.mark.parametrize("pct", [60, 70, 75, 125, 130, 140])
+def test_mass_variants_weigh_what_was_asked(pct: int) -> None:
+    s = get_scenario(f"mass-{pct}")
+    m = s.build_model(s.params(), np.random.default_rng(0))
+    base = mujoco.MjModel.from_xml_path(str(robot.scene_path()))
+    assert robot_mass(base) == pytest.approx(40.0)
+    assert robot_mass(m) == pytest.approx(0.4 * pct)
+    trunk = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "trunk")
+    np.testing.assert_allclose(m.body_inertia[trunk], base.body_inertia[trunk] * pct / 100)
+
+
+def test_mass_parameter_and_bounds() -> None:
+    s = get_scenario("mass")
+    m = s.build_model(s.params(["scale=1.4"]), np.random.default_rng(0))
+    assert robot_mass(m) == pytest.approx(56.0)
+    with pytest.raises(MelaError, match="scale"):
+        s.params(["scale=10"])
+
+
+def test_slippery_floor_friction_governs() -> None:
+    s = get_scenario("slippery")
+    m = s.build_model(s.params(), np.random.default_rng(0))
+    floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    assert m.geom_friction[floor, 0] == pytest.approx(0.1)
+    foot = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, robot.FOOT_GEOMS[0])
+    assert m.geom_priority[floor] > m.geom_priority[foot]
+
+
+def test_cliff_starts_on_the_platform_1_m_up() -> None:
+    s, p, env, state = make("cliff", [])
+    pos = env.physics.base_pos()
+    m, d = env.model, env.physics.data
+    gid = np.zeros(1, np.int32)
+    dist = mujoco.mj_ray(m, d, pos, np.array([0, 0, -1.0]), None, 1, env.physics.idx.trunk, gid)
+    assert pos[2] - dist == pytest.approx(1.0, abs=1e-6)
+    mujoco.mj_step(m, d, nstep=200)
+    assert env.physics.base_height() > 1.3  # standing on it, not inside it
+    ahead = np.array([p.edge_m + 0.1, 0.0, 2.0])
+    assert mujoco.mj_ray(m, d, ahead, np.array([0, 0, -1.0]), None, 1, -1, gid) == pytest.approx(2)
+
+
+def test_gravel_stones_do_not_collide_with_each_other_and_sleep() -> None:
+    s = get_scenario("gravel")
+    m = s.build_model(s.params(["n_stones=40"]), np.random.default_rng(0))
+    stones = [i for i in range(m.nbody) if (m.body(i).name or "").startswith("stone")]
+    assert len(stones) == 40
+    g = np.flatnonzero(np.isin(m.geom_bodyid, stones))
+    ct, ca = m.geom_contype[g], m.geom_conaffinity[g]
+    assert np.all((ct & ca) == 0)  # stone-stone: no contact
+    floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    assert np.all(ct & m.geom_conaffinity[floor])
+    sizes = set(np.round(m.geom_size[g, 0] * 2, 4))
+    assert sizes <= {0.02, 0.035, 0.05}
+    assert m.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    assert d.ntree_awake < m.ntree  # the stones start asleep
+
+
+def test_seesaw_starts_low_end_down_within_10_deg() -> None:
+    s, p, env, state = make("seesaw", [])
+    m, d = env.model, env.physics.data
+    j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "seesaw_hinge")
+    np.testing.assert_allclose(m.jnt_range[j], np.radians([-10, 10]))
+    b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "seesaw")
+    x_axis = d.xmat[b].reshape(3, 3)[:, 0]
+    assert math.degrees(math.asin(x_axis[2])) == pytest.approx(10.0, abs=1e-6)  # +x end up
+
+
+def test_target_following_path_straight_then_sine() -> None:
+    s = get_scenario("target-following")
+    p = s.params()
+    g3 = s.goal_at(None, 3.0, p, {})
+    assert g3 == pytest.approx([0.5 + 0.25 * 3.0, 0.0])
+    g7 = s.goal_at(None, 7.0, p, {})
+    assert g7[1] == 0.0
+    g10 = s.goal_at(None, 10.0, p, {})
+    assert g10[1] == pytest.approx(math.sin(2 * math.pi * 3 / 12))
+    assert s.reset_options(p, 0)["pose"] == "prone"
+
+
+def test_variable_speed_target_integrates_the_speeds() -> None:
+    s = get_scenario("variable-speed")
+    p = s.params(["speeds_m_s=[0.1, 0.4]", "segment_s=2"])
+    assert s.goal_at(None, 1.0, p, {})[0] == pytest.approx(0.5 + 0.1)
+    assert s.goal_at(None, 3.0, p, {})[0] == pytest.approx(0.5 + 0.2 + 0.4)
+    assert s.goal_at(None, 5.0, p, {})[0] == pytest.approx(0.5 + 0.2 + 0.8 + 0.4)
+
+
+def test_steering_target_left_then_right_of_the_heading() -> None:
+    s, p, env, state = make("steering-on-spot", ["switch_s=0.08"])
+    assert np.arctan2(*env.goal[::-1]) == pytest.approx(math.pi / 2)
+    pol = BaselineController()
+    pol.reset(env)
+    step(s, p, env, state, pol)
+    step(s, p, env, state, pol)  # t = 0.04 -> still left; the hook at 0.08 moves it right
+    s.hook(env, env.t, p, state)
+    delta = env.goal - env.physics.base_pos()[:2]
+    bearing = math.atan2(delta[1], delta[0]) - env.physics.yaw()
+    assert math.degrees(bearing) == pytest.approx(-90.0, abs=1.0)
+
+
+def test_fall_poses_cycle_through_the_nine_poses() -> None:
+    s = get_scenario("fall-poses")
+    poses = [s.reset_options(s.params(), i)["pose"] for i in range(9)]
+    assert len(set(poses)) == 9
+    assert s.reset_options(s.params(["pose='supine'"]), 4)["pose"] == "supine"
+
+
+def test_parameter_errors_are_one_line_and_list_the_choices() -> None:
+    with pytest.raises(MelaError) as e:
+        get_scenario("box-impact").params(["speeed=3"])
+    msg = str(e.value)
+    assert "\n" not in msg and "speed_m_s" in msg and "at_s" in msg
+    with pytest.raises(MelaError, match="greater than 0"):
+        get_scenario("box-impact").params(["speed_m_s=-1"])
+    with pytest.raises(MelaError, match="choose one of gait"):
+        get_scenario("flat").params(["pose='upside'"])
+    with pytest.raises(MelaError) as e:
+        get_scenario("nope")
+    assert "flat" in str(e.value) and "box-impact" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(MelaError, match="no scenario has this parameter"):
+        select("all", ["bogus=1"])
+    chosen = dict((s.name, p) for s, p in select("all", ["scale=1.3", "episode_s=2"]))
+    assert chosen["mass"].scale == 1.3 and chosen["flat"].episode_s == 2
