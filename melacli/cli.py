@@ -6,7 +6,6 @@ User errors (MelaError) print one line per problem and exit non-zero, without a 
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
@@ -14,7 +13,8 @@ from typing import Annotated, Any, TypeVar
 import typer
 
 from melacli import __version__
-from melacli.console import console, error, table
+from melacli.cli_support import SetOpt, user_errors
+from melacli.console import console, table
 from melacli.errors import MelaError
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -34,25 +34,6 @@ bench_app = typer.Typer(help="Speed benchmarks (ratios measured in one run).", n
 app.add_typer(presets_app, name="presets")
 app.add_typer(env_app, name="env")
 app.add_typer(bench_app, name="bench")
-
-SetOpt = Annotated[
-    list[str] | None,
-    typer.Option("--set", help="Override a config value: dotted.key=value (repeatable)."),
-]
-
-
-def user_errors(fn: F) -> F:
-    """Turn MelaError into a one-line message and a non-zero exit."""
-
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return fn(*args, **kwargs)
-        except MelaError as e:
-            error(str(e))
-            raise typer.Exit(e.exit_code) from None
-
-    return wrapper  # type: ignore[return-value]
 
 
 def _version(value: bool) -> None:

@@ -6,17 +6,14 @@ Wire into the main app with ``register(app)``. Heavy libraries are imported insi
 from __future__ import annotations
 
 import contextlib
-import functools
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any
 
 import typer
 
-from melacli.console import console, error, table
-from melacli.errors import MelaError
-
-F = TypeVar("F", bound=Callable[..., Any])
+from melacli.cli_support import user_errors
+from melacli.console import console, table
 
 RunArg = Annotated[Path, typer.Argument(help="run folder or policy.pt")]
 OutDirOpt = Annotated[
@@ -34,20 +31,6 @@ PushOpt = Annotated[
 ]
 PushAtOpt = Annotated[float, typer.Option("--push-at", min=0.0, help="push onset (s)")]
 PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="write PNG figures")]
-
-
-def _user_errors(fn: F) -> F:
-    """MelaError -> one-line message and a non-zero exit (as in melacli.cli)."""
-
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return fn(*args, **kwargs)
-        except MelaError as e:
-            error(str(e))
-            raise typer.Exit(e.exit_code) from None
-
-    return wrapper  # type: ignore[return-value]
 
 
 @contextlib.contextmanager
@@ -94,7 +77,7 @@ def register(app: typer.Typer) -> None:
     app.add_typer(analyze_app, name="analyze")
 
     @app.command("export")
-    @_user_errors
+    @user_errors
     def export(
         run: RunArg,
         format: Annotated[str, typer.Option("--format", help="onnx | torchscript | npz")] = "onnx",
@@ -135,7 +118,7 @@ def register(app: typer.Typer) -> None:
         _wrote(paths)
 
     @analyze_app.command("tsne")
-    @_user_errors
+    @user_errors
     def analyze_tsne(
         run: RunArg,
         out: OutDirOpt = None,
@@ -161,7 +144,7 @@ def register(app: typer.Typer) -> None:
         _wrote(paths)
 
     @analyze_app.command("gating")
-    @_user_errors
+    @user_errors
     def analyze_gating(
         run: RunArg,
         out: OutDirOpt = None,
@@ -195,7 +178,7 @@ def register(app: typer.Typer) -> None:
         _wrote(paths)
 
     @analyze_app.command("spectrum")
-    @_user_errors
+    @user_errors
     def analyze_spectrum(
         run: RunArg,
         out: OutDirOpt = None,

@@ -5,15 +5,13 @@ Registered by ``melacli.cli`` with ``cli_eval.register(app)``.
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from melacli.console import console, error, table
-from melacli.errors import MelaError
+from melacli.cli_support import user_errors
+from melacli.console import console, table
 
 ROWS: tuple[tuple[str, str], ...] = (
     ("falls", "falls (count)"),
@@ -31,18 +29,6 @@ ROWS: tuple[tuple[str, str], ...] = (
 """Metrics shown in every scenario table, in order (scenario extras follow)."""
 
 SKIP = {"disturbance_s", "diverged", "ends_upright"}
-
-
-def _user_errors(fn: Callable[..., Any]) -> Callable[..., Any]:
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return fn(*args, **kwargs)
-        except MelaError as e:
-            error(str(e))
-            raise typer.Exit(e.exit_code) from None
-
-    return wrapper
 
 
 def _cell(v: Any) -> str:
@@ -85,7 +71,7 @@ def register(app: typer.Typer) -> None:
     """Add the ``eval`` command to ``app``."""
 
     @app.command("eval")
-    @_user_errors
+    @user_errors
     def eval_cmd(
         scenario: Annotated[
             str, typer.Option(help="scenario name or all (see the list in the error message)")

@@ -1,0 +1,135 @@
+"""``mela bench train`` and ``mela bench memory``: whole-loop speed against Stable-Baselines3 and
+peak memory of paper-scale runs. ``register(bench_app)`` adds them to the bench sub-app."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from melacli.console import console, error, table
+from melacli.errors import MelaError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override a config value: dotted.key=value (repeatable)."),
+]
+
+
+def user_errors(fn: F) -> F:
+    """Turn MelaError into a one-line message and a non-zero exit (as melacli.cli does)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except MelaError as e:
+            error(str(e))
+            raise typer.Exit(e.exit_code) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def _save_bench(out: Path | None, name: str, rows: list[dict[str, Any]]) -> None:
+    if out is not None:
+        from melacli import __version__
+        from melacli.checkpoint import atomic_write_json
+
+        atomic_write_json(out, {"bench": name, "version": __version__, "rows": rows})
+        console.print(f"wrote {out}")
+
+
+def register(bench_app: typer.Typer) -> None:
+    """Add the ``train`` and ``memory`` commands to ``bench_app`` (self-contained: may be called
+    anywhere in ``melacli.cli``)."""
+
+    @bench_app.command("train")
+    @user_errors
+    def bench_train_cmd(
+        samples: Annotated[int, typer.Option(min=1, help="samples per run")] = 20_000,
+        warmup: Annotated[int, typer.Option(min=0, help="random-action samples first")] = 2_000,
+        stage: Annotated[str, typer.Option(help="fall-recovery or trotting")] = "fall-recovery",
+        preset: Annotated[str, typer.Option(help="preset of the fast mela row")] = "quick",
+        overrides: SetOpt = None,
+        repeats: Annotated[int, typer.Option(min=1, help="interleaved rounds (median)")] = 1,
+        sb3: Annotated[
+            bool, typer.Option("--sb3/--no-sb3", help="also time Stable-Baselines3 SAC")
+        ] = True,
+        out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
+    ) -> None:
+        """Samples/s of mela's pretrain loop (preset and plain settings) vs SB3 SAC, same env,
+        same networks, same samples; each run in its own process."""
+        from melacli.bench.train import bench_train
+
+        with console.status("timing training loops...") as status:
+            rows = bench_train(
+                samples=samples,
+                warmup=warmup,
+                stage=stage,
+                preset=preset,
+                overrides=overrides,
+                repeats=repeats,
+                include_sb3=sb3,
+                progress=lambda msg: status.update(msg),
+            )
+        cols = [
+            "name",
+            "samples_per_s",
+            "ratio",
+            "sample_updates_per_sample",
+            "cpu",
+            "peak_rss_mb",
+            "wall_s",
+            "target",
+        ]
+        title = (
+            f"bench train: {stage}, {samples:,} samples ({warmup:,} warm-up), {repeats} round(s)"
+        )
+        console.print(table(title, cols, [[r[c] for c in cols] for r in rows]))
+        for r in rows:
+            console.print(f"{r['name']}: {r['settings']}", highlight=False)
+        _save_bench(out, "train", rows)
+
+    @bench_app.command("memory")
+    @user_errors
+    def bench_memory_cmd(
+        fill: Annotated[int, typer.Option(min=0, help="transitions put in the replay")] = 1_000_000,
+        steps: Annotated[int, typer.Option(min=1, help="samples of the real loop after")] = 400,
+        experts: Annotated[int, typer.Option(min=2, help="stage-2 experts (even)")] = 8,
+        overrides: SetOpt = None,
+        cotrain: Annotated[
+            bool, typer.Option("--cotrain/--no-cotrain", help="also measure stage 2")
+        ] = True,
+        out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
+    ) -> None:
+        """Peak resident memory of stage 1 (full 1e6 replay) and stage 2 (eight MELA experts),
+        each in its own process, against the 2 GiB / 3 GiB targets."""
+        from melacli.bench.memory import bench_memory
+
+        with console.status("measuring memory...") as status:
+            rows = bench_memory(
+                fill=fill,
+                steps=steps,
+                experts=experts,
+                overrides=overrides,
+                include_cotrain=cotrain,
+                progress=lambda msg: status.update(msg),
+            )
+        cols = [
+            "name",
+            "replay_capacity",
+            "replay_mb",
+            "rss_built_mb",
+            "rss_filled_mb",
+            "peak_loop_mb",
+            "peak_rss_mb",
+            "target_mb",
+            "ok",
+        ]
+        console.print(table("bench memory (MiB)", cols, [[r[c] for c in cols] for r in rows]))
+        _save_bench(out, "memory", rows)
