@@ -72,6 +72,11 @@ def rot_z(yaw: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+_BADQPOS = int(mujoco.mjtWarning.mjWARN_BADQPOS)
+_BADQVEL = int(mujoco.mjtWarning.mjWARN_BADQVEL)
+_BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+
+
 class Physics:
     """MuJoCo model + data of one robot scene with named accessors (SI units)."""
 
@@ -215,6 +220,5 @@ class Physics:
     def instability_count(self) -> int:
         """How many times MuJoCo found a bad position, velocity or acceleration (NaN, inf or
         huge); it then resets the state to qpos0 inside mj_step, so a rise means divergence."""
-        w, kind = self.data.warning, mujoco.mjtWarning
-        bad = (kind.mjWARN_BADQPOS, kind.mjWARN_BADQVEL, kind.mjWARN_BADQACC)
-        return int(sum(w[k].number for k in bad))
+        n = self.data.warning.number  # (mjNWARNING,) counters
+        return int(n[_BADQPOS]) + int(n[_BADQVEL]) + int(n[_BADQACC])
