@@ -3,36 +3,13 @@ peak memory of paper-scale runs. ``register(bench_app)`` adds them to the bench 
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any
 
 import typer
 
-from melacli.console import console, error, table
-from melacli.errors import MelaError
-
-F = TypeVar("F", bound=Callable[..., Any])
-
-SetOpt = Annotated[
-    list[str] | None,
-    typer.Option("--set", help="Override a config value: dotted.key=value (repeatable)."),
-]
-
-
-def user_errors(fn: F) -> F:
-    """Turn MelaError into a one-line message and a non-zero exit (as melacli.cli does)."""
-
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return fn(*args, **kwargs)
-        except MelaError as e:
-            error(str(e))
-            raise typer.Exit(e.exit_code) from None
-
-    return wrapper  # type: ignore[return-value]
+from melacli.cli_support import SetOpt, user_errors
+from melacli.console import console, table
 
 
 def _save_bench(out: Path | None, name: str, rows: list[dict[str, Any]]) -> None:
@@ -45,8 +22,8 @@ def _save_bench(out: Path | None, name: str, rows: list[dict[str, Any]]) -> None
 
 
 def register(bench_app: typer.Typer) -> None:
-    """Add the ``train`` and ``memory`` commands to ``bench_app`` (self-contained: may be called
-    anywhere in ``melacli.cli``)."""
+    """Add the ``train`` and ``memory`` commands to ``bench_app`` (needs nothing from
+    ``melacli.cli``: may be called anywhere in it)."""
 
     @bench_app.command("train")
     @user_errors
