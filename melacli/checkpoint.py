@@ -16,7 +16,6 @@ Every write goes to a temporary file in the same folder and is moved into place 
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import time
@@ -61,9 +60,20 @@ def _json_default(o: Any) -> Any:
 
 
 def atomic_torch_save(path: Path, obj: Any) -> None:
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    """``torch.save`` straight into a temporary file beside ``path``, then ``os.replace``
+    (no in-memory copy of a large checkpoint)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def describe_interface(env_cfg: dict[str, Any]) -> dict[str, Any]:

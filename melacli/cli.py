@@ -350,10 +350,11 @@ def cotrain(
 
 def _register_plugins() -> None:
     """Commands defined in their own modules (export, analyze, eval)."""
-    from melacli import cli_analysis, cli_eval
+    from melacli import cli_analysis, cli_bench, cli_eval
 
     cli_eval.register(app)
     cli_analysis.register(app)
+    cli_bench.register(bench_app)
 
 
 _register_plugins()

@@ -111,14 +111,23 @@ class ReplayBuffer:
             for name, arr in self.data.items()
         }
 
-    def state_dict(self) -> dict[str, Any]:
-        """Filled arrays, write pointer and RNG state (numpy arrays; np.savez-friendly)."""
+    def state_dict(self, copy: bool = True) -> dict[str, Any]:
+        """Filled arrays, write pointer and RNG state.
+
+        ``copy=True``: numpy copies (safe to keep while the buffer changes). ``copy=False``:
+        torch tensors sharing the buffer's memory, for writing a checkpoint at once without
+        doubling the replay in memory (torch.save stores tensors compactly, numpy arrays not).
+        """
+        arrays = {
+            name: arr[: self.size].copy() if copy else torch.from_numpy(arr[: self.size])
+            for name, arr in self.data.items()
+        }
         return {
             "capacity": self.capacity,
             "ptr": self.ptr,
             "size": self.size,
             "rng": self.rng.bit_generator.state,
-            **{name: arr[: self.size].copy() for name, arr in self.data.items()},
+            **arrays,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

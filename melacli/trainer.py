@@ -172,6 +172,7 @@ class Trainer:
             ThreadPoolExecutor(1, thread_name_prefix="mela-learner") if t.overlap else None
         )
         self.pending = 0
+        self._saved_at = -1
 
     def _columns(self) -> list[str]:
         cols = ["samples", "wall_s", "samples_per_s", "peak_rss_mb", "updates", "episodes"]
@@ -200,7 +201,7 @@ class Trainer:
             "samples": self.samples,
             "wall_s": self.wall_s,
             "sac": self.sac.state_dict(),
-            "replay": self.replay.state_dict(),
+            "replay": self.replay.state_dict(copy=False),
             "rng": self.rng.bit_generator.state,
             "venv": v.get_state(),
             "last_eval": self.last_eval,
@@ -239,6 +240,9 @@ class Trainer:
 
     def save(self, obs: np.ndarray) -> None:
         """Checkpoint (resume state) and the current policy, both atomically."""
+        if self._saved_at == self.samples:
+            return  # already saved at this sample count (e.g. a checkpoint at the last step)
+        self._saved_at = self.samples
         atomic_torch_save(self.run_dir / "checkpoint.pt", self.state_dict(obs))
         save_policy(self.run_dir / "policy.pt", self.actor, self.meta, self.config_dict)
 

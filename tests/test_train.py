@@ -143,7 +143,7 @@ def test_pretrain_run_folder_holds_every_artifact() -> None:
 def test_load_policy_reproduces_the_trained_actor_exactly(tmp_path: Path) -> None:
     trainer = shared_trainer("fall-recovery")
     run = shared_run("fall-recovery")
-    obs = torch.cat([probe_obs(), torch.from_numpy(load_checkpoint(run)["replay"]["obs"][:64])])
+    obs = torch.cat([probe_obs(), torch.as_tensor(load_checkpoint(run)["replay"]["obs"][:64])])
     want = deterministic_actions(trainer.actor, obs)
 
     actor, blob = load_policy(run)

@@ -1,0 +1,432 @@
+"""Whole-loop training speed: mela's ``pretrain`` loop against Stable-Baselines3's SAC.
+
+Every configuration trains on the same mela environment (``LocomotionEnv`` of ``stage``'s task,
+the preset's env settings) with the same network sizes for the same number of samples, each in
+a fresh Python subprocess, so imports, allocator state and peak resident memory are its own.
+Rows (see :func:`bench_train`):
+
+- ``mela (<preset>)``: :class:`melacli.trainer.Trainer` exactly as ``mela pretrain`` runs it with
+  the preset (``quick``: bf16 autocast, batch 512, one update per 4 samples, 8 envs on 2
+  threads, updates overlapping env stepping in a learner thread);
+- ``mela (plain)``: the same loop with the paper's plain settings: fp32, batch 128, one update
+  per sample, one env, no overlap;
+- ``sb3 SAC``: ``stable_baselines3.SAC`` (optional dependency ``mela[bench]``) with the same
+  hidden sizes, batch 256, ``train_freq=1``, ``gradient_steps=1``, one env.
+
+``samples_per_s`` is environment samples per wall second after the warm-up (random actions, no
+updates): from the metrics row at the warm-up to the last row, less the time of the final
+evaluation, which every mela run ends with (one episode here). ``ratio`` divides by SB3's
+figure. ``sample_updates_per_sample`` is updates x batch per post-warm-up sample (the reuse of
+each sample; the paper's setting is 128). ``peak_rss_mb`` is the child process's peak resident
+memory (whole run). Medians over ``repeats`` rounds (configurations interleaved).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from melacli.errors import MelaError
+
+Progress = Callable[[str], None]
+
+PLAIN = [
+    "sac.autocast_bf16=false",
+    "sac.batch_size=128",
+    "sac.updates_per_step=1.0",
+    "train.n_envs=1",
+    "train.n_threads=1",
+    "train.overlap=false",
+]
+"""``--set`` overrides of the paper's plain loop (applied after the preset and user overrides)."""
+
+SB3_BATCH = 256
+SB3_HINT = "stable-baselines3 is not installed: pip install 'mela[bench]' (or skip it: --no-sb3)"
+
+
+# ----------------------------------------------------------------------------------- subprocess
+_MARK = "\x1emela-bench "
+"""Prefix of the protocol lines a child writes on its stdout (other output is ignored)."""
+
+
+def _child_main() -> None:
+    """Entry point of a child process: read ``{"module", "fn", "kwargs"}`` as JSON on stdin,
+    run ``module.fn(progress=..., **kwargs)``, write progress, then the result (with this
+    process's peak RSS) or the error, as marked JSON lines on stdout."""
+    import json
+    import sys
+    import traceback
+
+    out = sys.stdout
+
+    def send(kind: str, payload: Any) -> None:
+        out.write(_MARK + json.dumps([kind, payload]) + "\n")
+        out.flush()
+
+    try:
+        job = json.loads(sys.stdin.read())
+        func = getattr(importlib.import_module(job["module"]), job["fn"])
+        result = func(progress=lambda msg: send("progress", msg), **job["kwargs"])
+        from melacli.trainer import peak_rss_mb
+
+        result["peak_rss_mb"] = peak_rss_mb()
+        send("result", result)
+    except MelaError as e:
+        send("mela_error", str(e))
+    except BaseException as e:  # noqa: BLE001 - reported to the parent, which re-raises
+        send("error", f"{type(e).__name__}: {e}\n{traceback.format_exc()}")
+
+
+def run_isolated(
+    module: str,
+    fn: str,
+    kwargs: dict[str, Any],
+    progress: Progress | None = None,
+    label: str = "",
+) -> dict[str, Any]:
+    """Run ``module.fn(progress=..., **kwargs)`` in a fresh Python process (``sys.executable``;
+    a plain subprocess, so callers need no ``__main__`` guard); its result dict (JSON) gains
+    ``peak_rss_mb``, that process's peak resident memory (MiB). Progress messages are passed to
+    ``progress`` prefixed with ``label``. Errors are re-raised here: a :class:`MelaError` as
+    itself, anything else as RuntimeError with the child's traceback."""
+    import json
+    import subprocess
+    import sys
+
+    code = "from melacli.bench.train import _child_main; _child_main()"
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", code],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+        )
+        try:
+            assert proc.stdin is not None and proc.stdout is not None
+            proc.stdin.write(json.dumps({"module": module, "fn": fn, "kwargs": kwargs}))
+            proc.stdin.close()
+            outcome: tuple[str, Any] | None = None
+            for line in proc.stdout:
+                if not line.startswith(_MARK):
+                    continue
+                kind, payload = json.loads(line[len(_MARK) :])
+                if kind == "progress":
+                    if progress is not None:
+                        progress(f"{label}{payload}")
+                else:
+                    outcome = (kind, payload)
+            proc.wait()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        if outcome is None:
+            err.seek(0)
+            tail = err.read()[-2000:]
+            raise RuntimeError(
+                f"{label or fn}benchmark process exited ({proc.returncode}) without a result:"
+                f"\n{tail}"
+            )
+    kind, payload = outcome
+    if kind == "result":
+        return payload
+    if kind == "mela_error":
+        raise MelaError(payload)
+    raise RuntimeError(f"{label or fn}{payload}")
+
+
+# ----------------------------------------------------------------------------------- children
+def _bench_overrides(samples: int, warmup: int) -> list[str]:
+    """Run length, warm-up, one metrics row per warm-up span, no evaluation or checkpoint
+    before the end (the loop always evaluates once and saves at the end)."""
+    never = samples + 1
+    return [
+        f"train.total_samples={samples}",
+        f"sac.warmup={warmup}",
+        f"train.log_every={warmup if warmup > 0 else samples}",
+        f"train.eval_every={never}",
+        f"train.checkpoint_every={never}",
+        "train.eval_episodes=1",
+    ]
+
+
+def resolve_config(
+    stage: str, preset: str | None, overrides: list[str], samples: int, warmup: int
+) -> Any:
+    """The validated PretrainConfig of a bench run (preset <- overrides <- bench settings)."""
+    from melacli.runconfig import PretrainConfig, load_run_config
+
+    if stage == "cotrain":
+        raise MelaError("stage: bench train times stage 1 (fall-recovery or trotting)")
+    cfg = load_run_config(stage, preset, [*overrides, *_bench_overrides(samples, warmup)])
+    assert isinstance(cfg, PretrainConfig)
+    return cfg
+
+
+def mela_run(
+    stage: str,
+    preset: str | None,
+    overrides: list[str],
+    samples: int,
+    warmup: int,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """One ``pretrain`` run (in this process) -> timing figures; see :func:`bench_train`."""
+    import melacli.trainer as trainer_mod
+    from melacli.pretrain import pretrain
+
+    cfg = resolve_config(stage, preset, overrides, samples, warmup)
+    # the loop ends with one evaluation (before its last metrics row): time it to exclude it
+    eval_s = [0.0]
+    original = trainer_mod.evaluate
+
+    def timed_evaluate(*args: Any, **kwargs: Any) -> dict[str, float]:
+        t = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            eval_s[0] += time.perf_counter() - t
+
+    marks: list[tuple[int, float, float, float, int]] = []
+
+    def report(row: dict[str, Any]) -> None:
+        marks.append(
+            (row["samples"], time.perf_counter(), time.process_time(), eval_s[0], row["updates"])
+        )
+        if progress is not None:
+            progress(f"{row['samples']:,}/{samples:,} samples, {row['samples_per_s']:,.0f}/s")
+
+    trainer_mod.evaluate = timed_evaluate
+    try:
+        with tempfile.TemporaryDirectory(prefix="mela-bench-train-") as tmp:
+            t0, c0 = time.perf_counter(), time.process_time()
+            marks.append((0, t0, c0, 0.0, 0))
+            result = pretrain(stage, cfg, Path(tmp), Path(tmp) / "run", report=report)
+            wall = time.perf_counter() - t0
+    finally:
+        trainer_mod.evaluate = original
+    start = next((m for m in marks if m[0] >= warmup), marks[0])
+    end = marks[-1]
+    span = (end[1] - start[1]) - (end[3] - start[3])
+    n = end[0] - start[0]
+    updates = end[4] - start[4]
+    return {
+        "samples": result.samples,
+        "timed_samples": n,
+        "samples_per_s": n / span if span > 0 else None,
+        "cpu": (end[2] - start[2]) / (end[1] - start[1]) if end[1] > start[1] else None,
+        "updates": updates,
+        "batch": cfg.sac.batch_size,
+        "sample_updates_per_sample": updates * cfg.sac.batch_size / n if n else None,
+        "eval_s": eval_s[0],
+        "wall_s": wall,
+        "settings": _settings(cfg),
+    }
+
+
+def _settings(cfg: Any) -> str:
+    s, t = cfg.sac, cfg.train
+    dtype = "bf16" if s.autocast_bf16 else "fp32"
+    return (
+        f"{dtype}, batch {s.batch_size}, UTD {s.updates_per_step:g}, {t.n_envs} env(s) on "
+        f"{t.n_threads} thread(s), overlap {'on' if t.overlap else 'off'}, "
+        f"torch {t.torch_threads} thread(s)"
+    )
+
+
+def sb3_run(
+    stage: str,
+    preset: str | None,
+    overrides: list[str],
+    samples: int,
+    warmup: int,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Stable-Baselines3 SAC on mela's env with the preset's env, sizes and torch threads."""
+    import torch
+
+    try:
+        from stable_baselines3 import SAC as SB3SAC
+        from stable_baselines3.common.callbacks import BaseCallback
+    except ImportError:
+        raise MelaError(SB3_HINT) from None
+
+    from melacli.env.locomotion import LocomotionEnv
+
+    cfg = resolve_config(stage, preset, overrides, samples, warmup)
+    s = cfg.sac
+    torch.set_num_threads(cfg.train.torch_threads)
+    every = max(samples // 20, 1)
+
+    class Timer(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.start: tuple[int, float, float, int] | None = None
+            self.end: tuple[int, float, float, int] | None = None
+
+        def _mark(self) -> tuple[int, float, float, int]:
+            return (
+                self.num_timesteps,
+                time.perf_counter(),
+                time.process_time(),
+                int(self.model._n_updates),
+            )
+
+        def _on_step(self) -> bool:
+            # called after each env step; the updates of step k run after it (k > warmup)
+            if self.start is None and self.num_timesteps >= warmup:
+                self.start = self._mark()
+            if progress is not None and self.num_timesteps % every == 0:
+                progress(f"{self.num_timesteps:,}/{samples:,} samples")
+            return True
+
+        def _on_training_end(self) -> None:
+            self.end = self._mark()
+
+    env = LocomotionEnv(cfg.env.task, cfg.env)
+    t0 = time.perf_counter()
+    model = SB3SAC(
+        "MlpPolicy",
+        env,
+        learning_rate=s.lr,
+        buffer_size=samples,
+        learning_starts=warmup,
+        batch_size=SB3_BATCH,
+        tau=s.tau,
+        gamma=s.gamma,
+        train_freq=1,
+        gradient_steps=1,
+        policy_kwargs={"net_arch": {"pi": list(s.actor_hidden), "qf": list(s.critic_hidden)}},
+        device="cpu",
+        seed=cfg.train.seed,
+        verbose=0,
+    )
+    torch.set_num_threads(cfg.train.torch_threads)
+    timer = Timer()
+    model.learn(total_timesteps=samples, callback=timer, progress_bar=False)
+    wall = time.perf_counter() - t0
+    env.close()
+    assert timer.start is not None and timer.end is not None
+    n = timer.end[0] - timer.start[0]
+    span = timer.end[1] - timer.start[1]
+    updates = timer.end[3] - timer.start[3]
+    import stable_baselines3
+
+    return {
+        "samples": int(model.num_timesteps),
+        "timed_samples": n,
+        "samples_per_s": n / span if span > 0 else None,
+        "cpu": (timer.end[2] - timer.start[2]) / span if span > 0 else None,
+        "updates": updates,
+        "batch": SB3_BATCH,
+        "sample_updates_per_sample": updates * SB3_BATCH / n if n else None,
+        "eval_s": 0.0,
+        "wall_s": wall,
+        "settings": (
+            f"stable-baselines3 {stable_baselines3.__version__}, fp32, batch {SB3_BATCH}, "
+            f"UTD 1, 1 env, torch {cfg.train.torch_threads} thread(s)"
+        ),
+    }
+
+
+# ----------------------------------------------------------------------------------- the bench
+def sb3_available() -> bool:
+    return importlib.util.find_spec("stable_baselines3") is not None
+
+
+def bench_train(
+    samples: int = 20_000,
+    warmup: int = 2_000,
+    stage: str = "fall-recovery",
+    preset: str | None = "quick",
+    overrides: list[str] | None = None,
+    repeats: int = 1,
+    include_sb3: bool = True,
+    progress: Progress | None = None,
+) -> list[dict[str, Any]]:
+    """Train each configuration for ``samples`` samples (``warmup`` of them random) in a fresh
+    subprocess, ``repeats`` rounds; return one row per configuration.
+
+    Args:
+        samples: environment samples per run (all configurations).
+        warmup: random-action samples before the first update (SB3: ``learning_starts``).
+        stage: fall-recovery or trotting (the env and the preset's stage).
+        preset: the preset of the fast mela row (also the base of the plain row and of SB3's
+            env settings, network sizes and torch threads).
+        overrides: ``--set`` overrides applied to every configuration (e.g. smaller networks).
+        repeats: interleaved rounds; medians reported, every round in ``runs``.
+        include_sb3: also time Stable-Baselines3 (raises MelaError when it is not installed).
+        progress: called with status lines.
+
+    Returns:
+        Rows with keys ``name``, ``settings``, ``samples``, ``timed_samples`` (post-warm-up),
+        ``samples_per_s`` (median), ``ratio`` (vs SB3; None without it),
+        ``sample_updates_per_sample``, ``updates``, ``cpu`` (process CPU / wall after warm-up),
+        ``peak_rss_mb`` (max over rounds), ``wall_s`` (median whole run incl. start-up and the
+        final evaluation and save), ``target`` and ``runs`` (every round's samples/s).
+    """
+    if samples < 1:
+        raise MelaError(f"samples: {samples} must be at least 1")
+    if not 0 <= warmup < samples:
+        raise MelaError(f"warmup: {warmup} must be in [0, samples={samples})")
+    if repeats < 1:
+        raise MelaError(f"repeats: {repeats} must be at least 1")
+    if include_sb3 and not sb3_available():
+        raise MelaError(SB3_HINT)
+    extra = list(overrides or [])
+    # validate every configuration here, so a bad --set fails before any subprocess starts
+    resolve_config(stage, preset, extra, samples, warmup)
+    resolve_config(stage, preset, [*extra, *PLAIN], samples, warmup)
+    me = __name__
+    configs: list[tuple[str, str, dict[str, Any]]] = [
+        (f"mela ({preset or 'defaults'})", "mela_run", {"overrides": extra}),
+        ("mela (plain)", "mela_run", {"overrides": [*extra, *PLAIN]}),
+    ]
+    if include_sb3:
+        configs.append(("sb3 SAC", "sb3_run", {"overrides": extra}))
+    results: dict[str, list[dict[str, Any]]] = {name: [] for name, _, _ in configs}
+    for r in range(repeats):
+        for name, fn, kw in configs:
+            label = f"[{r + 1}/{repeats}] {name}: "
+            if progress is not None:
+                progress(f"{label}starting")
+            kwargs = {"stage": stage, "preset": preset, "samples": samples, "warmup": warmup, **kw}
+            results[name].append(run_isolated(me, fn, kwargs, progress, label))
+    rows: list[dict[str, Any]] = []
+    for name, _, _ in configs:
+        runs = results[name]
+        sps = [x["samples_per_s"] for x in runs if x["samples_per_s"] is not None]
+        last = runs[-1]
+        rows.append(
+            {
+                "name": name,
+                "settings": last["settings"],
+                "samples": last["samples"],
+                "timed_samples": last["timed_samples"],
+                "samples_per_s": statistics.median(sps) if sps else None,
+                "ratio": None,
+                "sample_updates_per_sample": last["sample_updates_per_sample"],
+                "updates": last["updates"],
+                "cpu": statistics.median(x["cpu"] for x in runs if x["cpu"] is not None)
+                if any(x["cpu"] is not None for x in runs)
+                else None,
+                "peak_rss_mb": max(x["peak_rss_mb"] for x in runs),
+                "wall_s": statistics.median(x["wall_s"] for x in runs),
+                "target": "",
+                "runs": sps,
+            }
+        )
+    sb3 = next((row for row in rows if row["name"] == "sb3 SAC"), None)
+    if sb3 is not None and sb3["samples_per_s"]:
+        for row in rows:
+            if row["samples_per_s"] is not None:
+                row["ratio"] = row["samples_per_s"] / sb3["samples_per_s"]
+        rows[0]["target"] = ">= 10x sb3"
+    return rows
