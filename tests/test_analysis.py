@@ -9,6 +9,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from helpers_runs import make_run
 from typer.testing import CliRunner
 
 from melacli import __version__
@@ -16,28 +17,10 @@ from melacli.analysis import gating, spectrum, tsne
 from melacli.analysis import skills as S
 from melacli.analysis.h5 import SCHEMA_VERSION, dataset_keys, write_h5
 from melacli.analysis.rollout import Scenario, Traces, policy_outputs, read_traces, rollout
-from melacli.checkpoint import atomic_write_json, make_meta, save_policy
 from melacli.errors import MelaError
 from melacli.export import load_source
-from melacli.nets import build_actor
-from melacli.runconfig import load_run_config
 
 SHORT = Scenario(episodes=2, seconds=2.0, push_at_s=1.0, push_s=0.12, seed=3)
-
-
-def make_run(root: Path, arch: str, stage: str, seed: int = 0, init: dict | None = None) -> Path:
-    """A run folder like a real one (config.json, meta.json, policy.pt) with a random actor."""
-    over = ["sac.actor_hidden=[16,16]", "sac.gate_hidden=[8,8]"]
-    cfg = load_run_config(stage, "paper", over).model_dump(mode="json")
-    actor = build_actor(arch, n_experts=4, expert_hidden=(16, 16), gate_hidden=(8, 8), seed=seed)
-    meta = make_meta("cotrain" if stage == "cotrain" else "pretrain", stage, cfg, actor.spec)
-    if init:
-        meta["init"] = init
-    root.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(root / "config.json", cfg)
-    atomic_write_json(root / "meta.json", meta)
-    save_policy(root / "policy.pt", actor, meta, cfg)
-    return root
 
 
 @pytest.fixture(scope="module")

@@ -9,28 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers_runs import make_run
 
 from melacli import export as ex
-from melacli.checkpoint import atomic_write_json, make_meta, save_policy
 from melacli.errors import MelaError
-from melacli.nets import build_actor
-from melacli.runconfig import load_run_config
 
 TINY = ["sac.actor_hidden=[16,16]", "sac.gate_hidden=[8,8]"]
-
-
-def make_run(root: Path, arch: str, stage: str, seed: int = 0, init: dict | None = None) -> Path:
-    """A run folder like a real one (config.json, meta.json, policy.pt) with a random actor."""
-    cfg = load_run_config(stage, "paper", TINY).model_dump(mode="json")
-    actor = build_actor(arch, n_experts=4, expert_hidden=(16, 16), gate_hidden=(8, 8), seed=seed)
-    meta = make_meta("cotrain" if stage == "cotrain" else "pretrain", stage, cfg, actor.spec)
-    if init:
-        meta["init"] = init
-    root.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(root / "config.json", cfg)
-    atomic_write_json(root / "meta.json", meta)
-    save_policy(root / "policy.pt", actor, meta, cfg)
-    return root
 
 
 @pytest.fixture(scope="module")
