@@ -22,6 +22,7 @@ import numpy as np
 
 from melacli import robot
 from melacli.env.poses import NOMINAL
+from melacli.eval_metrics import is_upright
 
 
 def legs(hipx: float, hipy: float, knee: float, splay: bool = False) -> np.ndarray:
@@ -81,7 +82,7 @@ class BaselineController:
 
     def _upright(self, env: Any) -> bool:
         p = env.physics
-        return p.tilt() < math.radians(30.0) and p.base_height() >= 0.8 * env.cfg.target_height
+        return bool(is_upright(p.tilt(), p.base_height(), env.cfg.target_height))
 
     def _start_standup(self, env: Any) -> None:
         self.mode = "standup"

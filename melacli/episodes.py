@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from melacli.env.locomotion import LocomotionEnv
+from melacli.eval_metrics import is_upright
 
 Policy = Callable[[np.ndarray], np.ndarray]
 """Maps an observation (25,) to an action (12,) in [-1, 1]."""
@@ -37,8 +38,8 @@ class EpisodeResult:
 
 
 def upright(tilt: np.ndarray, height: np.ndarray, target: float) -> np.ndarray:
-    """Per-step bool: tilt < 30 deg and height >= 0.8 * target."""
-    return (tilt < np.deg2rad(30.0)) & (height >= 0.8 * target)
+    """Per-step bool: :func:`melacli.eval_metrics.is_upright` (tilt < 30 deg, height >= 80 %)."""
+    return is_upright(tilt, height, target)
 
 
 def judge(

@@ -101,11 +101,17 @@ class Trace:
 
 
 # --- per-row masks ----------------------------------------------------------------------------
-def upright(tr: Trace) -> np.ndarray:
-    """(T,) bool: tilt < 30 deg and height above ground >= 80 % of the target."""
-    return (tr["tilt"] < math.radians(UPRIGHT_TILT_DEG)) & (
-        tr["height"] >= UPRIGHT_HEIGHT_FRAC * tr.target_height
+def is_upright(tilt: Any, height: Any, target_height: float) -> Any:
+    """The upright rule on scalars or arrays: tilt (rad) < 30 deg and height (m) >= 80 % of the
+    target height. The one definition every success rule and the trainer's evaluation use."""
+    return (np.asarray(tilt) < math.radians(UPRIGHT_TILT_DEG)) & (
+        np.asarray(height) >= UPRIGHT_HEIGHT_FRAC * target_height
     )
+
+
+def upright(tr: Trace) -> np.ndarray:
+    """(T,) bool: :func:`is_upright` with the height above the ground under the trunk."""
+    return is_upright(tr["tilt"], tr["height"], tr.target_height)
 
 
 def fallen(tr: Trace) -> np.ndarray:

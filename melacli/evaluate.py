@@ -298,8 +298,7 @@ def run_episode(
         state: dict[str, Any] = {}
         scenario.begin(env, params, state)
         start_upright = bool(
-            env.physics.tilt() < math.radians(em.UPRIGHT_TILT_DEG)
-            and _height_above_ground(env) >= em.UPRIGHT_HEIGHT_FRAC * env.cfg.target_height
+            em.is_upright(env.physics.tilt(), _height_above_ground(env), env.cfg.target_height)
         )
         policy.reset(env)
         rec = _Recorder(env)
