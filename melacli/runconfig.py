@@ -23,7 +23,16 @@ class TrainConfig(StrictModel):
 
     total_samples: int = Field(1_250_000, ge=1, description="environment samples to collect")
     n_envs: int = Field(4, ge=1, le=1024, description="environments stepped together")
-    n_threads: int = Field(2, ge=1, le=256, description="threads stepping the environments")
+    n_threads: int = Field(
+        2, ge=1, le=256, description="threads stepping the environments (env_processes=0)"
+    )
+    env_processes: int = Field(
+        0,
+        ge=0,
+        le=256,
+        description="worker processes stepping the environments, free of the learner's GIL "
+        "(0: threads of this process; same results either way)",
+    )
     epoch_samples: int = Field(
         5000, ge=1, description="samples per 'episode' of the paper's curves"
     )

@@ -28,6 +28,7 @@ from melacli.checkpoint import (
     save_policy,
 )
 from melacli.env.locomotion import LocomotionEnv
+from melacli.env.procvec import ProcVectorEnv
 from melacli.env.vector import VectorEnv
 from melacli.episodes import eval_options, run_episode
 from melacli.metrics import MetricsWriter, plot_learning_curve
@@ -150,7 +151,11 @@ class Trainer:
         t = cfg.train
         torch.set_num_threads(t.torch_threads)
         self.task = cfg.env.task
-        self.venv = VectorEnv(self.task, t.n_envs, cfg.env, t.n_threads, t.seed)
+        self.venv: VectorEnv | ProcVectorEnv = (
+            ProcVectorEnv(self.task, t.n_envs, cfg.env, t.env_processes, t.seed)
+            if t.env_processes > 0
+            else VectorEnv(self.task, t.n_envs, cfg.env, t.n_threads, t.seed)
+        )
         self.sac = SAC(cfg.sac, actor, device=device, seed=t.seed)
         self.actor = self.sac.actor
         self.replay = ReplayBuffer(

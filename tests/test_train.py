@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import csv
 import json
+import multiprocessing
+import os
 import shutil
 import signal
 from pathlib import Path
@@ -285,6 +287,35 @@ def test_env_threads_do_not_change_the_run(tmp_path: Path) -> None:
     a = shared_run("fall-recovery", SHORT)
     train_tiny("fall-recovery", tmp_path / "b", SHORT, "train.n_threads=2")
     _assert_same_training_state(load_checkpoint(a), load_checkpoint(tmp_path / "b"))
+
+
+def test_env_worker_processes_do_not_change_the_run(tmp_path: Path) -> None:
+    a = shared_run("fall-recovery", SHORT)
+    train_tiny("fall-recovery", tmp_path / "b", SHORT, "train.env_processes=2")
+    _assert_same_training_state(load_checkpoint(a), load_checkpoint(tmp_path / "b"))
+    _assert_same_metrics(a, tmp_path / "b")
+
+
+def test_ctrl_c_with_env_worker_processes_resumes_exactly(tmp_path: Path) -> None:
+    """Ctrl-C reaches the whole process group: the workers ignore it, so the interrupted run
+    can still save their env states."""
+    straight = shared_run("fall-recovery", *RESUME)
+    run = tmp_path / "b"
+    to_self = interrupt_at(300)
+
+    def ctrl_c(row: dict) -> None:
+        if row["samples"] == 300:
+            workers = multiprocessing.active_children()
+            assert len(workers) == 2
+            for p in workers:
+                os.kill(p.pid, signal.SIGINT)
+        to_self(row)
+
+    res = train_tiny("fall-recovery", run, *RESUME, "train.env_processes=2", report=ctrl_c)
+    assert res.interrupted and res.samples == 300
+    res = resume(run)
+    assert res.samples == 400
+    _assert_same_training_state(load_checkpoint(straight), load_checkpoint(run))
 
 
 def test_different_seeds_give_different_runs(tmp_path: Path) -> None:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from melacli.env.locomotion import LocomotionEnv
+from melacli.env.procvec import ProcVectorEnv
 from melacli.env.vector import VectorEnv
 from melacli.errors import MelaError
 
@@ -192,3 +193,71 @@ def test_bench_env_rows() -> None:
         assert np.isfinite(r["ratio"])  # overheads may come out negative on tiny timings
         if r["steps_per_s"] is not None:
             assert r["steps_per_s"] > 0 and r["ratio"] > 0
+
+
+# ------------------------------------------------------------------------- worker processes
+def test_worker_processes_equal_the_in_process_batch_bitwise() -> None:
+    """ProcVectorEnv (1 and 3 workers, uneven chunks) steps exactly as VectorEnv, autoreset,
+    infos and all; its snapshots restore into a VectorEnv and back."""
+    acts = _actions(60, 5)
+    with VectorEnv("target-following", 5, SHORT, seed=3) as venv:
+        ref = _run(venv, acts)
+    for workers in (1, 3):
+        with ProcVectorEnv("target-following", 5, SHORT, n_workers=workers, seed=3) as penv:
+            got = _run(penv, acts)
+        assert (ref["term"] | ref["trunc"]).sum() >= 5
+        for k in ref:
+            np.testing.assert_array_equal(got[k], ref[k], err_msg=f"{workers} workers: {k}")
+
+
+def test_worker_process_infos_and_state_round_trip() -> None:
+    acts = _actions(30, 4, seed=5)
+    with (
+        VectorEnv("fall-recovery", 4, SHORT, seed=11) as venv,
+        ProcVectorEnv("fall-recovery", 4, SHORT, n_workers=2, seed=11) as penv,
+    ):
+        assert penv.reward_names == venv.reward_names
+        assert penv.observation_space == venv.observation_space
+        oa, ia = venv.reset()
+        ob, ib = penv.reset()
+        np.testing.assert_array_equal(oa, ob)
+        assert ia["pose"] == ib["pose"]
+        for a in acts[:20]:
+            ra, rb = venv.step(a), penv.step(a)
+        for k, v in ra[4].items():
+            if isinstance(v, dict):
+                for term in v:
+                    np.testing.assert_array_equal(rb[4][k][term], v[term], err_msg=term)
+            elif isinstance(v, list):
+                assert rb[4][k] == v
+            else:
+                np.testing.assert_array_equal(rb[4][k], v, err_msg=k)
+        # a worker snapshot continues exactly in the in-process batch, and the other way
+        snap = penv.get_state()
+        np.testing.assert_array_equal(venv.set_state(snap), snap["obs"])
+        for a in acts[20:25]:
+            np.testing.assert_array_equal(venv.step(a)[0], penv.step(a)[0])
+        penv.set_state(venv.get_state())
+        for a in acts[25:]:
+            np.testing.assert_array_equal(venv.step(a)[1], penv.step(a)[1])
+
+
+def test_worker_process_errors_are_clear_and_close_is_idempotent() -> None:
+    penv = ProcVectorEnv("trotting", 2, SHORT, n_workers=2, seed=0)
+    with pytest.raises(MelaError, match="reset"):
+        penv.step(np.zeros((2, 12), np.float32))
+    penv.reset()
+    with pytest.raises(MelaError, match=r"actions: shape \(3, 12\)"):
+        penv.step(np.zeros((3, 12), np.float32))
+    with pytest.raises(MelaError, match="1 envs, this batch has 2"):
+        penv.set_state({"envs": [{}], "episode_return": [0], "episode_length": [0], "obs": []})
+    bad = penv.get_state()
+    bad["envs"][1] = {"physics": "not a state"}
+    with pytest.raises(RuntimeError, match="env worker failed"):
+        penv.set_state(bad)
+    procs = list(penv._procs)
+    penv.close()
+    penv.close()
+    assert all(not p.is_alive() for p in procs)
+    with pytest.raises(MelaError, match="after close"):
+        penv.step(np.zeros((2, 12), np.float32))

@@ -43,6 +43,7 @@ PLAIN = [
     "train.n_envs=1",
     "train.n_threads=1",
     "train.overlap=false",
+    "train.env_processes=0",
 ]
 """``--set`` overrides of the paper's plain loop (applied after the preset and user overrides)."""
 
@@ -198,7 +199,7 @@ def mela_run(
 
     def report(row: dict[str, Any]) -> None:
         marks.append(
-            (row["samples"], time.perf_counter(), time.process_time(), eval_s[0], row["updates"])
+            (row["samples"], time.perf_counter(), _cpu_seconds(), eval_s[0], row["updates"])
         )
         if progress is not None:
             progress(f"{row['samples']:,}/{samples:,} samples, {row['samples_per_s']:,.0f}/s")
@@ -206,7 +207,7 @@ def mela_run(
     trainer_mod.evaluate = timed_evaluate
     try:
         with tempfile.TemporaryDirectory(prefix="mela-bench-train-") as tmp:
-            t0, c0 = time.perf_counter(), time.process_time()
+            t0, c0 = time.perf_counter(), _cpu_seconds()
             marks.append((0, t0, c0, 0.0, 0))
             result = pretrain(stage, cfg, Path(tmp), Path(tmp) / "run", report=report)
             wall = time.perf_counter() - t0
@@ -234,11 +235,30 @@ def mela_run(
 def _settings(cfg: Any) -> str:
     s, t = cfg.sac, cfg.train
     dtype = "bf16" if s.autocast_bf16 else "fp32"
-    return (
-        f"{dtype}, batch {s.batch_size}, UTD {s.updates_per_step:g}, {t.n_envs} env(s) on "
-        f"{t.n_threads} thread(s), overlap {'on' if t.overlap else 'off'}, "
-        f"torch {t.torch_threads} thread(s)"
+    where = (
+        f"in {t.env_processes} process(es)" if t.env_processes else f"on {t.n_threads} thread(s)"
     )
+    return (
+        f"{dtype}, batch {s.batch_size}, UTD {s.updates_per_step:g}, {t.n_envs} env(s) {where}, "
+        f"overlap {'on' if t.overlap else 'off'}, torch {t.torch_threads} thread(s)"
+    )
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and its live child processes (the env workers; Linux
+    /proc, other systems count this process only)."""
+    import multiprocessing
+    import os
+
+    total = time.process_time()
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    for child in multiprocessing.active_children():
+        try:
+            fields = Path(f"/proc/{child.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / tick  # utime + stime
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
 
 
 def sb3_run(
@@ -368,7 +388,8 @@ def bench_train(
     Returns:
         Rows with keys ``name``, ``settings``, ``samples``, ``timed_samples`` (post-warm-up),
         ``samples_per_s`` (median), ``ratio`` (vs SB3; None without it),
-        ``sample_updates_per_sample``, ``updates``, ``cpu`` (process CPU / wall after warm-up),
+        ``sample_updates_per_sample``, ``updates``, ``cpu`` (CPU seconds of the process and
+        its env workers per wall second after warm-up),
         ``peak_rss_mb`` (max over rounds), ``wall_s`` (median whole run incl. start-up and the
         final evaluation and save), ``target`` and ``runs`` (every round's samples/s).
     """

@@ -1,0 +1,280 @@
+"""A :class:`VectorEnv` split over worker processes, for training loops whose learner runs in
+the main process.
+
+Why processes: the trainer's learner thread and the env threads of an in-process
+:class:`VectorEnv` share one GIL. Every torch op and every env's Python step (observation,
+reward) needs it, so on a 2-core machine the two convoy and the loop uses ~1.2 cores (see
+``mela bench train``). Here each worker process owns a contiguous chunk of the envs as its own
+single-threaded :class:`VectorEnv`; the main process only sends actions and receives arrays
+(pickled through a pipe: ~100 KB per step at 8 envs, well under 1 ms).
+
+Results are identical to ``VectorEnv(task, n_envs, config, seed=seed)`` for any number of
+workers: env ``i`` is the same ``LocomotionEnv`` with the same seed (worker ``w`` starting at
+env ``k`` is seeded ``seed + k``), stepped by the same code. ``get_state``/``set_state`` give
+the same snapshot layout as ``VectorEnv``, so checkpoints move between the two.
+
+Workers ignore SIGINT and SIGTERM (the trainer saves on them, which needs the workers' env
+states) and exit when the parent closes their pipe or dies.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+import traceback
+from multiprocessing.connection import Connection
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from melacli.env import layout
+from melacli.env.config import EnvConfig
+from melacli.errors import MelaError
+
+
+def _worker(conn: Connection, task: str, config: dict[str, Any], n_envs: int, seed: int) -> None:
+    """Worker loop: build a ``VectorEnv`` of ``n_envs`` and answer ``(command, payload)``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    from melacli.env.vector import VectorEnv
+
+    venv = None
+    try:
+        venv = VectorEnv(task, n_envs, config, n_threads=1, seed=seed)
+        conn.send(("ok", venv.reward_names))
+        while True:
+            try:
+                cmd, payload = conn.recv()
+            except (EOFError, OSError):
+                break
+            try:
+                if cmd == "step":
+                    out: Any = venv.step(payload)
+                elif cmd == "reset":
+                    out = venv.reset(**payload)
+                elif cmd == "get_state":
+                    out = venv.get_state()
+                elif cmd == "set_state":
+                    out = venv.set_state(payload)
+                elif cmd == "close":
+                    conn.send(("ok", None))
+                    break
+                else:
+                    raise MelaError(f"ProcVectorEnv worker: unknown command {cmd!r}")
+                conn.send(("ok", out))
+            except MelaError as e:
+                conn.send(("mela", str(e)))
+            except Exception:  # noqa: BLE001 - reported to the parent, which raises it
+                conn.send(("error", traceback.format_exc()))
+    except Exception as e:  # noqa: BLE001 - construction failed: report once and exit
+        kind = "mela" if isinstance(e, MelaError) else "error"
+        try:
+            conn.send((kind, str(e) if kind == "mela" else traceback.format_exc()))
+        except OSError:
+            pass
+    finally:
+        if venv is not None:
+            venv.close()
+        conn.close()
+
+
+def _concat_infos(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Join per-worker info dicts along the batch axis (arrays, lists and reward-term dicts)."""
+    out: dict[str, Any] = {}
+    for key, first in parts[0].items():
+        values = [p[key] for p in parts]
+        if isinstance(first, dict):
+            out[key] = {k: np.concatenate([v[k] for v in values]) for k in first}
+        elif isinstance(first, list):
+            out[key] = [x for v in values for x in v]
+        else:
+            out[key] = np.concatenate(values)
+    return out
+
+
+class ProcVectorEnv:
+    """``n_envs`` copies of one task stepped in ``n_workers`` processes (same API as VectorEnv:
+    ``reset``, ``step``, ``get_state``, ``set_state``, ``close``, ``reward_names``, spaces).
+
+    Args:
+        task: a name of ``melacli.env.tasks.TASKS``.
+        n_envs: batch size n.
+        config: an :class:`EnvConfig` or a dict of overrides of the task's defaults.
+        n_workers: processes (at most n_envs); worker ``w`` steps a contiguous chunk of envs.
+        seed: env ``i`` gets ``seed + i`` at the first reset.
+
+    Shapes as :class:`melacli.env.vector.VectorEnv`.
+    """
+
+    def __init__(
+        self,
+        task: str,
+        n_envs: int,
+        config: EnvConfig | dict[str, Any] | None = None,
+        n_workers: int = 2,
+        seed: int = 0,
+    ) -> None:
+        from melacli.env.locomotion import LocomotionEnv, make_config
+
+        if n_envs < 1:
+            raise MelaError(f"n_envs: {n_envs} must be at least 1")
+        if n_workers < 1:
+            raise MelaError(f"env_processes: {n_workers} must be at least 1")
+        cfg = make_config(task, config)
+        probe = LocomotionEnv(task, cfg)
+        self.single_observation_space = probe.observation_space
+        self.single_action_space = probe.action_space
+        probe.close()
+        self.num_envs = n_envs
+        self.seed = seed
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, n_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, n_envs)
+        chunks = [c for c in np.array_split(np.arange(n_envs), min(n_workers, n_envs)) if c.size]
+        self._starts = [int(c[0]) for c in chunks]
+        self._sizes = [int(c.size) for c in chunks]
+        ctx = mp.get_context("spawn")  # never fork a process that runs torch threads
+        self._conns: list[Connection] = []
+        self._procs: list[Any] = []
+        self._closed = False
+        cfg_dict = cfg.model_dump(mode="json")
+        for start, size in zip(self._starts, self._sizes):
+            parent, child = ctx.Pipe()
+            p = ctx.Process(
+                target=_worker,
+                args=(child, task, cfg_dict, size, seed + start),
+                name=f"mela-env-{start}",
+                daemon=True,
+            )
+            p.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(p)
+        try:
+            names = self._gather()
+        except BaseException:
+            self.close()
+            raise
+        self.reward_names: list[str] = names[0]
+        self._seeded = False
+
+    # --- protocol -------------------------------------------------------------------------------
+    def _gather(self) -> list[Any]:
+        """One answer from every worker, in order; a worker's error is raised here."""
+        answers = []
+        for conn, p in zip(self._conns, self._procs):
+            try:
+                kind, payload = conn.recv()
+            except (EOFError, OSError) as e:
+                raise MelaError(
+                    f"ProcVectorEnv: env worker {p.name} exited (code {p.exitcode})"
+                ) from e
+            answers.append((kind, payload))
+        for kind, payload in answers:
+            if kind == "mela":
+                raise MelaError(payload)
+            if kind == "error":
+                raise RuntimeError(f"env worker failed:\n{payload}")
+        return [payload for _, payload in answers]
+
+    def _call(self, cmd: str, payloads: list[Any] | None = None) -> list[Any]:
+        if self._closed:
+            raise MelaError(f"ProcVectorEnv: {cmd} after close")
+        for i, conn in enumerate(self._conns):
+            conn.send((cmd, None if payloads is None else payloads[i]))
+        return self._gather()
+
+    def _split(self, arr: np.ndarray) -> list[np.ndarray]:
+        return [arr[s : s + n] for s, n in zip(self._starts, self._sizes)]
+
+    # --- gymnasium-like API ---------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """As :meth:`VectorEnv.reset` (``seed``: env ``i`` is reseeded with ``seed + i``)."""
+        payloads = [
+            {"seed": None if seed is None else seed + s, "options": options} for s in self._starts
+        ]
+        parts = self._call("reset", payloads)
+        self._seeded = True
+        obs = np.concatenate([p[0] for p in parts])
+        return obs, _concat_infos([p[1] for p in parts])
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """As :meth:`VectorEnv.step`: obs, reward, terminated, truncated, infos over the batch."""
+        if not self._seeded:
+            raise MelaError("VectorEnv: call reset() before step()")
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs, layout.ACT_DIM):
+            raise MelaError(
+                f"actions: shape {actions.shape}, expected ({self.num_envs}, {layout.ACT_DIM})"
+            )
+        parts = self._call("step", self._split(actions))
+        obs, reward, term, trunc = (np.concatenate([p[j] for p in parts]) for j in range(4))
+        return obs, reward, term, trunc, _concat_infos([p[4] for p in parts])
+
+    # --- exact save / restore -------------------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        """The :meth:`VectorEnv.get_state` snapshot of the whole batch."""
+        if not self._seeded:
+            raise MelaError("VectorEnv: call reset() before get_state()")
+        parts = self._call("get_state")
+        return {
+            "envs": [e for p in parts for e in p["envs"]],
+            "episode_return": np.concatenate([p["episode_return"] for p in parts]),
+            "episode_length": np.concatenate([p["episode_length"] for p in parts]),
+            "obs": np.concatenate([p["obs"] for p in parts]),
+        }
+
+    def set_state(self, state: dict[str, Any]) -> np.ndarray:
+        """Restore a :meth:`get_state` snapshot (of a VectorEnv or ProcVectorEnv of n envs)."""
+        if len(state["envs"]) != self.num_envs:
+            raise MelaError(
+                f"VectorEnv state: {len(state['envs'])} envs, this batch has {self.num_envs}"
+            )
+        payloads = [
+            {
+                "envs": state["envs"][s : s + n],
+                "episode_return": np.asarray(state["episode_return"])[s : s + n],
+                "episode_length": np.asarray(state["episode_length"])[s : s + n],
+                "obs": np.asarray(state["obs"])[s : s + n],
+            }
+            for s, n in zip(self._starts, self._sizes)
+        ]
+        parts = self._call("set_state", payloads)
+        self._seeded = True
+        return np.concatenate(parts)
+
+    def close(self) -> None:
+        """Ask the workers to exit and join them (killed after 5 s); idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        for conn in self._conns:
+            try:
+                conn.send(("close", None))
+            except OSError:
+                pass
+        for conn, p in zip(self._conns, self._procs):
+            p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+                p.join()
+            conn.close()
+
+    def __enter__(self) -> ProcVectorEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __len__(self) -> int:
+        return self.num_envs
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
