@@ -24,6 +24,7 @@ TINY = [
     "sac.batch_size=32",
     "train.n_envs=2",
     "train.n_threads=1",
+    "train.env_processes=0",
     "train.torch_threads=1",
     "train.eval_every=200",
     "train.eval_episodes=1",

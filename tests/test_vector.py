@@ -261,3 +261,18 @@ def test_worker_process_errors_are_clear_and_close_is_idempotent() -> None:
     assert all(not p.is_alive() for p in procs)
     with pytest.raises(MelaError, match="after close"):
         penv.step(np.zeros((2, 12), np.float32))
+
+
+def test_an_unguarded_script_gets_a_clear_message(tmp_path) -> None:
+    """Spawned workers re-import the main script; one without a main guard fails clearly."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "train.py"
+    script.write_text(
+        "from melacli.env.procvec import ProcVectorEnv\nProcVectorEnv('trotting', 2, n_workers=1)\n"
+    )
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0
+    assert "if __name__ == '__main__':" in out.stderr
+    assert "train.env_processes=0" in out.stderr

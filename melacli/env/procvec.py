@@ -167,7 +167,9 @@ class ProcVectorEnv:
                 kind, payload = conn.recv()
             except (EOFError, OSError) as e:
                 raise MelaError(
-                    f"ProcVectorEnv: env worker {p.name} exited (code {p.exitcode})"
+                    f"train.env_processes: env worker {p.name} exited (code {p.exitcode}); a "
+                    "script that trains must start from `if __name__ == '__main__':` (workers "
+                    "are spawned), or set train.env_processes=0"
                 ) from e
             answers.append((kind, payload))
         for kind, payload in answers:
