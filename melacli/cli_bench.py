@@ -105,6 +105,8 @@ def register(bench_app: typer.Typer) -> None:
             "rss_filled_mb",
             "peak_loop_mb",
             "peak_rss_mb",
+            "env_worker_peak_mb",
+            "total_peak_mb",
             "target_mb",
             "ok",
         ]

@@ -117,7 +117,7 @@ def test_bench_train_without_sb3_is_a_clear_error(monkeypatch: pytest.MonkeyPatc
 def test_bench_memory_small() -> None:
     from melacli.bench.memory import bench_memory
 
-    rows = bench_memory(fill=3000, steps=64, overrides=TINY)
+    rows = bench_memory(fill=3000, steps=64, overrides=[*TINY, "train.env_processes=1"])
     assert [r["stage"] for r in rows] == ["fall-recovery", "cotrain"]
     for r in rows:
         assert r["replay_size"] == r["replay_capacity"] == 3064
@@ -127,7 +127,10 @@ def test_bench_memory_small() -> None:
         assert r["peak_rss_mb"] >= r["peak_loop_mb"]
         assert r["checkpoints_written"] >= 2  # one in the loop, one at the end
         assert len(r["rss_rows_mb"]) >= 2
-        assert r["ok"] is (r["peak_rss_mb"] < r["target_mb"])
+        # the env worker's memory counts: it is a process of its own (mujoco, numpy)
+        assert r["env_processes"] == 1 and r["env_worker_peak_mb"] > 20
+        assert r["total_peak_mb"] == pytest.approx(r["peak_rss_mb"] + r["env_worker_peak_mb"])
+        assert r["ok"] is (r["total_peak_mb"] < r["target_mb"])
     assert rows[1]["arch"] == "mela, 8 experts"
 
 

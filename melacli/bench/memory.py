@@ -150,8 +150,9 @@ def memory_run(
         if progress is not None:
             progress(f"{steps:,} samples with updates, then evaluation and checkpoint")
         updates0 = trainer.sac.n_updates
-        trainer.run(report=report)
+        trainer.run(report=report)  # ends by closing the envs: the workers are joined
         rss_end = rss_mb()
+        workers = cfg.train.env_processes
         updates = trainer.sac.n_updates - updates0
         replay_mb = sum(a.nbytes for a in trainer.replay.data.values()) / (1024 * 1024)
         capacity = trainer.replay.capacity
@@ -178,8 +179,19 @@ def memory_run(
         "rss_end_mb": rss_end,
         "checkpoints_written": saves[0],
         "peak_at_end_mb": peak_rss_mb(),
+        "env_processes": workers,
+        "env_worker_peak_mb": _children_peak_mb() if workers else 0.0,
         "wall_s": time.perf_counter() - t0,
     }
+
+
+def _children_peak_mb() -> float:
+    """Peak resident memory of the largest joined child process (MiB; Linux KiB, macOS B)."""
+    import resource
+    import sys
+
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
 
 
 def bench_memory(
@@ -210,8 +222,10 @@ def bench_memory(
         Rows with keys ``name``, ``stage``, ``arch``, ``replay_capacity``, ``replay_size``,
         ``replay_mb``, ``checkpoint_mb``, ``params``, ``samples``, ``updates``, ``batch``,
         ``rss_built_mb``, ``rss_filled_mb``, ``peak_loop_mb``, ``rss_rows_mb``, ``rss_end_mb``,
-        ``checkpoints_written``, ``peak_rss_mb``, ``target_mb``, ``ok`` (peak under target)
-        and ``wall_s``.
+        ``checkpoints_written``, ``peak_rss_mb`` (the training process), ``env_processes``,
+        ``env_worker_peak_mb`` (the largest env worker's peak), ``total_peak_mb`` (the process
+        plus every worker at that peak: an upper bound), ``target_mb``, ``ok`` (total under
+        target) and ``wall_s``.
     """
     if fill < 0 or steps < 1:
         raise MelaError(f"fill ({fill}) must be >= 0 and steps ({steps}) >= 1")
@@ -235,7 +249,15 @@ def bench_memory(
         peak = out.pop("peak_rss_mb")
         out.pop("peak_at_end_mb", None)
         target = TARGETS_MB[kind]
+        total = peak + out["env_processes"] * out["env_worker_peak_mb"]
         rows.append(
-            {"name": name, **out, "peak_rss_mb": peak, "target_mb": target, "ok": peak < target}
+            {
+                "name": name,
+                **out,
+                "peak_rss_mb": peak,
+                "total_peak_mb": total,
+                "target_mb": target,
+                "ok": total < target,
+            }
         )
     return rows
