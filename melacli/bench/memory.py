@@ -91,6 +91,7 @@ def memory_run(
     The loop checkpoints every ``steps // checkpoints`` samples (and once more at the end, as
     every run does) and writes a metrics row every half of that, so the first row's peak is
     that of acting and updating alone."""
+    from melacli.env.procvec import ProcVectorEnv
     from melacli.pretrain import cotrain_actor, expert_actor
     from melacli.runconfig import load_run_config
     from melacli.trainer import Trainer, peak_rss_mb
@@ -143,14 +144,18 @@ def memory_run(
 
         trainer.save = counted_save  # type: ignore[method-assign]
 
+        worker_peaks: list[float] = [0.0]
+
         def report(row: dict[str, Any]) -> None:
             loop_peak.append(float(row["peak_rss_mb"]))
             row_rss.append(rss_mb())
+            if isinstance(trainer.venv, ProcVectorEnv):
+                worker_peaks.extend(m for m in trainer.venv.worker_peak_rss_mb() if m is not None)
 
         if progress is not None:
             progress(f"{steps:,} samples with updates, then evaluation and checkpoint")
         updates0 = trainer.sac.n_updates
-        trainer.run(report=report)  # ends by closing the envs: the workers are joined
+        trainer.run(report=report)
         rss_end = rss_mb()
         workers = cfg.train.env_processes
         updates = trainer.sac.n_updates - updates0
@@ -180,18 +185,9 @@ def memory_run(
         "checkpoints_written": saves[0],
         "peak_at_end_mb": peak_rss_mb(),
         "env_processes": workers,
-        "env_worker_peak_mb": _children_peak_mb() if workers else 0.0,
+        "env_worker_peak_mb": max(worker_peaks),
         "wall_s": time.perf_counter() - t0,
     }
-
-
-def _children_peak_mb() -> float:
-    """Peak resident memory of the largest joined child process (MiB; Linux KiB, macOS B)."""
-    import resource
-    import sys
-
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
 
 
 def bench_memory(
@@ -223,9 +219,9 @@ def bench_memory(
         ``replay_mb``, ``checkpoint_mb``, ``params``, ``samples``, ``updates``, ``batch``,
         ``rss_built_mb``, ``rss_filled_mb``, ``peak_loop_mb``, ``rss_rows_mb``, ``rss_end_mb``,
         ``checkpoints_written``, ``peak_rss_mb`` (the training process), ``env_processes``,
-        ``env_worker_peak_mb`` (the largest env worker's peak), ``total_peak_mb`` (the process
-        plus every worker at that peak: an upper bound), ``target_mb``, ``ok`` (total under
-        target) and ``wall_s``.
+        ``env_worker_peak_mb`` (the largest env worker's peak, read at each metrics row),
+        ``total_peak_mb`` (the process plus every worker at that peak: an upper bound),
+        ``target_mb``, ``ok`` (total under target) and ``wall_s``.
     """
     if fill < 0 or steps < 1:
         raise MelaError(f"fill ({fill}) must be >= 0 and steps ({steps}) >= 1")

@@ -249,6 +249,18 @@ class ProcVectorEnv:
         self._seeded = True
         return np.concatenate(parts)
 
+    def worker_peak_rss_mb(self) -> list[float | None]:
+        """Peak resident memory of each live worker (MiB, Linux ``VmHWM``; None elsewhere)."""
+        out: list[float | None] = []
+        for p in self._procs:
+            try:
+                status = open(f"/proc/{p.pid}/status").read()  # noqa: SIM115 - tiny read
+                kib = next(ln for ln in status.splitlines() if ln.startswith("VmHWM:")).split()[1]
+                out.append(int(kib) / 1024)
+            except (OSError, StopIteration, ValueError, IndexError):
+                out.append(None)
+        return out
+
     def close(self) -> None:
         """Ask the workers to exit and join them (killed after 5 s); idempotent."""
         if self._closed:
