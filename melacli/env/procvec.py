@@ -28,8 +28,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from melacli.env import layout
 from melacli.env.config import EnvConfig
+from melacli.env.vector import BatchEnv
 from melacli.errors import MelaError
 
 
@@ -93,7 +93,7 @@ def _concat_infos(parts: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-class ProcVectorEnv:
+class ProcVectorEnv(BatchEnv):
     """``n_envs`` copies of one task stepped in ``n_workers`` processes (same API as VectorEnv:
     ``reset``, ``step``, ``get_state``, ``set_state``, ``close``, ``reward_names``, spaces).
 
@@ -206,13 +206,8 @@ class ProcVectorEnv:
         self, actions: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """As :meth:`VectorEnv.step`: obs, reward, terminated, truncated, infos over the batch."""
-        if not self._seeded:
-            raise MelaError("VectorEnv: call reset() before step()")
-        actions = np.asarray(actions)
-        if actions.shape != (self.num_envs, layout.ACT_DIM):
-            raise MelaError(
-                f"actions: shape {actions.shape}, expected ({self.num_envs}, {layout.ACT_DIM})"
-            )
+        self._require_reset("step")
+        actions = self._check_actions(actions)
         parts = self._call("step", self._split(actions))
         obs, reward, term, trunc = (np.concatenate([p[j] for p in parts]) for j in range(4))
         return obs, reward, term, trunc, _concat_infos([p[4] for p in parts])
@@ -220,8 +215,7 @@ class ProcVectorEnv:
     # --- exact save / restore -------------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:
         """The :meth:`VectorEnv.get_state` snapshot of the whole batch."""
-        if not self._seeded:
-            raise MelaError("VectorEnv: call reset() before get_state()")
+        self._require_reset("get_state")
         parts = self._call("get_state")
         return {
             "envs": [e for p in parts for e in p["envs"]],
@@ -232,10 +226,7 @@ class ProcVectorEnv:
 
     def set_state(self, state: dict[str, Any]) -> np.ndarray:
         """Restore a :meth:`get_state` snapshot (of a VectorEnv or ProcVectorEnv of n envs)."""
-        if len(state["envs"]) != self.num_envs:
-            raise MelaError(
-                f"VectorEnv state: {len(state['envs'])} envs, this batch has {self.num_envs}"
-            )
+        self._check_snapshot(state)
         payloads = [
             {
                 "envs": state["envs"][s : s + n],
@@ -277,15 +268,6 @@ class ProcVectorEnv:
                 p.kill()
                 p.join()
             conn.close()
-
-    def __enter__(self) -> ProcVectorEnv:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def __len__(self) -> int:
-        return self.num_envs
 
     def __del__(self) -> None:
         try:

@@ -23,7 +23,7 @@ included) draw from that env's own generator.
 from __future__ import annotations
 
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Any
+from typing import Any, Self
 
 import gymnasium as gym
 import mujoco
@@ -35,7 +35,46 @@ from melacli.env.locomotion import LocomotionEnv, load_model, make_config
 from melacli.errors import MelaError
 
 
-class VectorEnv:
+class BatchEnv:
+    """What :class:`VectorEnv` and :class:`melacli.env.procvec.ProcVectorEnv` share: the
+    argument checks of ``step``/``get_state``/``set_state`` and the context-manager protocol."""
+
+    num_envs: int
+    _seeded: bool
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def _require_reset(self, what: str) -> None:
+        if not self._seeded:
+            raise MelaError(f"VectorEnv: call reset() before {what}()")
+
+    def _check_actions(self, actions: np.ndarray) -> np.ndarray:
+        """``actions`` as an array of shape (n, 12), or a MelaError naming the shape."""
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs, layout.ACT_DIM):
+            raise MelaError(
+                f"actions: shape {actions.shape}, expected ({self.num_envs}, {layout.ACT_DIM})"
+            )
+        return actions
+
+    def _check_snapshot(self, state: dict[str, Any]) -> None:
+        if len(state["envs"]) != self.num_envs:
+            raise MelaError(
+                f"VectorEnv state: {len(state['envs'])} envs, this batch has {self.num_envs}"
+            )
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __len__(self) -> int:
+        return self.num_envs
+
+
+class VectorEnv(BatchEnv):
     """``n_envs`` copies of one task, stepped as a batch on ``n_threads`` threads.
 
     Args:
@@ -159,13 +198,8 @@ class VectorEnv:
         """
         if self._closed:
             raise MelaError("VectorEnv: step after close")
-        if not self._seeded:
-            raise MelaError("VectorEnv: call reset() before step()")
-        actions = np.asarray(actions)
-        if actions.shape != (self.num_envs, layout.ACT_DIM):
-            raise MelaError(
-                f"actions: shape {actions.shape}, expected ({self.num_envs}, {layout.ACT_DIM})"
-            )
+        self._require_reset("step")
+        actions = self._check_actions(actions)
         n = self.num_envs
         obs = self._obs
         final_obs = np.zeros((n, layout.OBS_DIM), dtype=np.float32)
@@ -229,8 +263,7 @@ class VectorEnv:
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue the batch exactly: each env's
         ``LocomotionEnv.get_state()``, the running episode statistics and the current obs."""
-        if not self._seeded:
-            raise MelaError("VectorEnv: call reset() before get_state()")
+        self._require_reset("get_state")
         return {
             "envs": [e.get_state() for e in self.envs],
             "episode_return": self._ep_return.copy(),
@@ -240,10 +273,7 @@ class VectorEnv:
 
     def set_state(self, state: dict[str, Any]) -> np.ndarray:
         """Restore a :meth:`get_state` snapshot; returns the current obs (n, 25)."""
-        if len(state["envs"]) != self.num_envs:
-            raise MelaError(
-                f"VectorEnv state: {len(state['envs'])} envs, this batch has {self.num_envs}"
-            )
+        self._check_snapshot(state)
         for e, st in zip(self.envs, state["envs"]):
             e.set_state(st)
         self._ep_return[:] = state["episode_return"]
@@ -268,12 +298,3 @@ class VectorEnv:
             self._pool = None
         for e in self.envs:
             e.close()
-
-    def __enter__(self) -> VectorEnv:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def __len__(self) -> int:
-        return self.num_envs
