@@ -42,7 +42,8 @@ def _worker(conn: Connection, task: str, config: dict[str, Any], n_envs: int, se
     venv = None
     try:
         venv = VectorEnv(task, n_envs, config, n_threads=1, seed=seed)
-        conn.send(("ok", venv.reward_names))
+        spaces = (venv.single_observation_space, venv.single_action_space)
+        conn.send(("ok", (venv.reward_names, *spaces)))
         while True:
             try:
                 cmd, payload = conn.recv()
@@ -115,21 +116,15 @@ class ProcVectorEnv(BatchEnv):
         n_workers: int = 2,
         seed: int = 0,
     ) -> None:
-        from melacli.env.locomotion import LocomotionEnv, make_config
+        from melacli.env.locomotion import make_config
 
         if n_envs < 1:
             raise MelaError(f"n_envs: {n_envs} must be at least 1")
         if n_workers < 1:
             raise MelaError(f"env_processes: {n_workers} must be at least 1")
-        cfg = make_config(task, config)
-        probe = LocomotionEnv(task, cfg)
-        self.single_observation_space = probe.observation_space
-        self.single_action_space = probe.action_space
-        probe.close()
+        cfg = make_config(task, config)  # a bad config fails here, before any worker starts
         self.num_envs = n_envs
         self.seed = seed
-        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, n_envs)
-        self.action_space = gym.vector.utils.batch_space(self.single_action_space, n_envs)
         chunks = [c for c in np.array_split(np.arange(n_envs), min(n_workers, n_envs)) if c.size]
         self._starts = [int(c[0]) for c in chunks]
         self._sizes = [int(c.size) for c in chunks]
@@ -151,11 +146,14 @@ class ProcVectorEnv(BatchEnv):
             self._conns.append(parent)
             self._procs.append(p)
         try:
-            names = self._gather()
+            answers = self._gather()  # each worker: reward names and spaces
         except BaseException:
             self.close()
             raise
-        self.reward_names: list[str] = names[0]
+        self.reward_names: list[str] = answers[0][0]
+        self.single_observation_space, self.single_action_space = answers[0][1:]
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, n_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, n_envs)
         self._seeded = False
 
     # --- protocol -------------------------------------------------------------------------------
