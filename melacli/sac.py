@@ -191,6 +191,12 @@ def alpha_loss(
     return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
 
 
+def alpha_loss_grad(log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
+    """``d alpha_loss / d log_alpha = -E[log pi(a|s) + H_target]`` (a scalar), written out: the
+    temperature step needs no autograd graph (saves a backward pass per update)."""
+    return -(log_prob.detach() + target_entropy).mean()
+
+
 # --------------------------------------------------------------------------------------------
 # The agent
 # --------------------------------------------------------------------------------------------
@@ -420,10 +426,10 @@ class SAC:
         loss_pi.backward()
         self.actor_opt.step()
 
-        # temperature
-        loss_a = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
-        self.alpha_opt.zero_grad(set_to_none=True)
-        loss_a.backward()
+        # temperature: Adam on log_alpha with the loss's gradient written out
+        with torch.no_grad():
+            loss_a = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
+            self.log_alpha.grad = alpha_loss_grad(log_prob, self.target_entropy)
         self.alpha_opt.step()
 
         # target critics: theta' <- (1 - tau) theta' + tau theta

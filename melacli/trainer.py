@@ -298,25 +298,37 @@ class Trainer:
         start = time.perf_counter() - self.wall_s
         interval_t0, interval_s0 = time.perf_counter(), self.samples
         interrupted = False
+        job: Future[list[dict[str, float]]] | list[dict[str, float]] | None = None
         with stop_on_signals() as flag:
             while self.samples < t.total_samples:
                 if flag["stop"]:
                     interrupted = True
                     break
+                if job is None:  # first step, or the step after an evaluation/log/checkpoint
+                    job, self.pending = self._start_updates(self.pending), 0
+                # the learner runs the updates owed so far while this step is chosen and stepped
                 if self.samples < cfg.sac.warmup:
                     actions = self.rng.uniform(-1.0, 1.0, (n, 12)).astype(np.float32)
                 else:
                     actions = self.sac.act(obs, actor=self.acting)
-                # the updates owed by the previous step run while the envs step this one
-                job = self._start_updates(self.pending)
                 next_obs, reward, term, trunc, info = self.venv.step(actions)
                 for m in self._finish_updates(job):
                     for k in SAC_METRICS:
                         if k in m:
                             acc.setdefault(k, []).append(m[k])
+                job = None
                 self.replay.add_batch(obs, actions, reward, info["final_obs"], term)
                 obs = next_obs
                 self.samples += n
+                ready = self.samples >= cfg.sac.warmup and len(self.replay) >= cfg.sac.batch_size
+                self.pending = self.sac.num_updates_for(n) if ready else 0
+                if self.samples >= t.total_samples:
+                    self._finish_updates(self._start_updates(self.pending))
+                    self.pending = 0
+                elif self.samples < min(next_eval, next_log, next_ckpt):
+                    # nothing below reads the learner: start its next updates now (the result
+                    # is the same as starting them at the top of the next step)
+                    job, self.pending = self._start_updates(self.pending), 0
                 step_rewards.extend(reward.tolist())
                 for k, v in info["reward_terms"].items():
                     acc.setdefault(f"reward/{k}", []).append(float(v.mean()))
@@ -324,11 +336,6 @@ class Trainer:
                 if done.any():
                     ep_returns.extend(info["episode_return"][done].tolist())
                     ep_lengths.extend(info["episode_length"][done].tolist())
-                ready = self.samples >= cfg.sac.warmup and len(self.replay) >= cfg.sac.batch_size
-                self.pending = self.sac.num_updates_for(n) if ready else 0
-                if self.samples >= t.total_samples and self.pending:
-                    self._finish_updates(self._start_updates(self.pending))
-                    self.pending = 0
                 if self.samples >= next_eval or self.samples >= t.total_samples:
                     self.last_eval = evaluate(self.actor, self.task, cfg.env, t.eval_episodes)
                     next_eval += t.eval_every
@@ -370,6 +377,8 @@ class Trainer:
                     self.save(obs)
                     plot_learning_curve(self.run_dir, self._title(), t.epoch_samples)
                     next_ckpt += t.checkpoint_every
+            if job is not None:  # stopped while the learner ran: let it finish, then save
+                self._finish_updates(job)
             self.wall_s = time.perf_counter() - start
             self.save(obs)
         writer.close()

@@ -265,3 +265,16 @@ def test_cuda_without_cuda_is_a_mela_error() -> None:
         SAC(SACConfig(device="cuda"), build_actor("expert"))
     with pytest.raises(MelaError, match="not a torch device"):
         SAC(SACConfig(device="tpu9"), build_actor("expert"))
+
+
+def test_alpha_gradient_written_out_equals_autograd() -> None:
+    from melacli.sac import alpha_loss, alpha_loss_grad
+
+    g = torch.Generator().manual_seed(0)
+    log_prob = torch.randn(257, generator=g) * 3
+    log_alpha = torch.tensor(-1.3, requires_grad=True)
+    alpha_loss(log_alpha, log_prob, -12.0).backward()
+    assert log_alpha.grad is not None
+    by_hand = -(log_prob + -12.0).mean()
+    assert torch.allclose(alpha_loss_grad(log_prob, -12.0), log_alpha.grad, rtol=1e-6)
+    assert torch.allclose(alpha_loss_grad(log_prob, -12.0), by_hand)

@@ -12,6 +12,8 @@ import math
 import torch
 from torch import nn
 
+from melacli.nets import fused
+
 LOG_STD_MIN = math.log(0.2)
 """Lower bound of the policy log-std (authors' logs: sigma in [0.2, 0.5])."""
 LOG_STD_MAX = math.log(0.5)
@@ -37,7 +39,8 @@ def raw_log_std_init(log_std_min: float, log_std_max: float) -> float:
 class MLP(nn.Module):
     """ReLU multi-layer perceptron ``in_dim -> hidden... -> out_dim`` (linear output).
 
-    Shapes: ``forward(x: (B, in_dim)) -> (B, out_dim)``.
+    Shapes: ``forward(x: (B, in_dim)) -> (B, out_dim)``. Under CPU bf16 autocast the forward
+    without gradients runs through :mod:`melacli.nets.fused` (same numbers, faster).
     """
 
     def __init__(self, in_dim: int, hidden: tuple[int, ...], out_dim: int) -> None:
@@ -48,6 +51,8 @@ class MLP(nn.Module):
         self.out_dim = out_dim
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if fused.applies(x):
+            return fused.fused_mlp(x, self.layers)  # type: ignore[arg-type]
         for i, layer in enumerate(self.layers):
             x = layer(x)
             if i < len(self.layers) - 1:
