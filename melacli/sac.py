@@ -136,9 +136,16 @@ def sample_action(
     mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Reparameterised sample ``a = tanh(mean + std * eps)`` and its log-prob: (B, A), (B,)."""
-    eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
-    u = mean + torch.exp(log_std) * eps
+    u = _pre_tanh_sample(mean, log_std, generator)
     return torch.tanh(u), tanh_gaussian_log_prob(u, mean, log_std)
+
+
+def _pre_tanh_sample(
+    mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
+) -> torch.Tensor:
+    """``u = mean + exp(log_std) * eps``, ``eps ~ N(0, 1)`` drawn from ``generator``: (B, A)."""
+    eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+    return mean + torch.exp(log_std) * eps
 
 
 # --------------------------------------------------------------------------------------------
@@ -386,7 +393,7 @@ class SAC:
         if deterministic:
             a = torch.tanh(mean)
         else:
-            a, _ = sample_action(mean, log_std, self.act_generator)
+            a = torch.tanh(_pre_tanh_sample(mean, log_std, self.act_generator))  # no log-prob
         out = a.cpu().numpy().astype(np.float32)
         return out[0] if single else out
 
