@@ -263,6 +263,53 @@ def _adam(
     return torch.optim.Adam(params, **kwargs)
 
 
+def adam_step(opt: torch.optim.Optimizer) -> None:
+    """``opt.step()`` for a one-group fused Adam, calling the fused kernel directly.
+
+    ``Optimizer.step`` spends ~0.17 ms of Python per call here (hooks, profiler label, grouping
+    tensors by device and dtype) around a ~0.1 ms kernel; an update makes three steps. This does
+    what ``torch.optim.adam._fused_adam`` does for one device and dtype (add 1 to the step
+    counters, then ``torch._fused_adam_``) on the optimiser's own state, so the numbers and
+    ``state_dict()`` are the same. Anything else (first step, a missing gradient, amsgrad,
+    several groups, not fused) goes through ``opt.step()``.
+    """
+    groups = opt.param_groups
+    group = groups[0]
+    params: list[torch.Tensor] = group["params"]
+    if (
+        len(groups) != 1
+        or not isinstance(opt, torch.optim.Adam)
+        or not group.get("fused")
+        or group.get("amsgrad")
+        or group.get("decoupled_weight_decay")
+        or len(opt.state) != len(params)
+        or any(p.grad is None for p in params)
+    ):
+        opt.step()
+        return
+    states = [opt.state[p] for p in params]
+    steps = [st["step"] for st in states]
+    beta1, beta2 = group["betas"]
+    torch._foreach_add_(steps, 1)
+    torch._fused_adam_(
+        params,
+        [p.grad for p in params],  # type: ignore[misc]
+        [st["exp_avg"] for st in states],
+        [st["exp_avg_sq"] for st in states],
+        [],
+        steps,
+        amsgrad=False,
+        lr=group["lr"],
+        beta1=beta1,
+        beta2=beta2,
+        weight_decay=group["weight_decay"],
+        eps=group["eps"],
+        maximize=group["maximize"],
+        grad_scale=None,
+        found_inf=None,
+    )
+
+
 class SAC:
     """Soft Actor-Critic around any :class:`melacli.nets.Actor` (expert, MELA or MoE).
 
@@ -415,7 +462,7 @@ class SAC:
         loss_q = critic_loss(q1, q2, target)
         self.critic_opt.zero_grad(set_to_none=True)
         loss_q.backward()
-        self.critic_opt.step()
+        adam_step(self.critic_opt)
 
         # actor: maximise min-Q plus entropy, minus the smoothing loss (eq. 1)
         new_action, log_prob, mean, gate = self._policy(obs)
@@ -431,13 +478,13 @@ class SAC:
         loss_pi = actor_loss(log_prob, torch.min(pq1, pq2), alpha, loss_s, self.cfg.smoothing_coef)
         self.actor_opt.zero_grad(set_to_none=True)
         loss_pi.backward()
-        self.actor_opt.step()
+        adam_step(self.actor_opt)
 
         # temperature: Adam on log_alpha with the loss's gradient written out
         with torch.no_grad():
             loss_a = alpha_loss(self.log_alpha, log_prob, self.target_entropy)
             self.log_alpha.grad = alpha_loss_grad(log_prob, self.target_entropy)
-        self.alpha_opt.step()
+        adam_step(self.alpha_opt)
 
         # target critics: theta' <- (1 - tau) theta' + tau theta
         with torch.no_grad():

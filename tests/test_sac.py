@@ -278,3 +278,31 @@ def test_alpha_gradient_written_out_equals_autograd() -> None:
     by_hand = -(log_prob + -12.0).mean()
     assert torch.allclose(alpha_loss_grad(log_prob, -12.0), log_alpha.grad, rtol=1e-6)
     assert torch.allclose(alpha_loss_grad(log_prob, -12.0), by_hand)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_adam_step_equals_optimizer_step_bitwise(fused: bool) -> None:
+    from melacli.sac import adam_step
+
+    def make() -> tuple[list[torch.Tensor], torch.optim.Adam]:
+        g = torch.Generator().manual_seed(0)
+        ps = [torch.randn(7, 5, generator=g).requires_grad_(), torch.randn(5, generator=g)]
+        ps[1].requires_grad_()
+        kw = {"fused": True} if fused else {"foreach": False}
+        return ps, torch.optim.Adam(ps, lr=1e-2, weight_decay=1e-3, **kw)
+
+    (pa, oa), (pb, ob) = make(), make()
+    g = torch.Generator().manual_seed(1)
+    for _ in range(5):
+        grads = [torch.randn(p.shape, generator=g) for p in pa]
+        for p, q, gr in zip(pa, pb, grads):
+            p.grad, q.grad = gr.clone(), gr.clone()
+        oa.step()
+        adam_step(ob)
+    for p, q in zip(pa, pb):
+        assert torch.equal(p, q)
+    sa, sb = oa.state_dict(), ob.state_dict()
+    for k in sa["state"]:
+        for name in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(sa["state"][k][name], sb["state"][k][name])
+    assert float(sb["state"][0]["step"]) == 5.0
