@@ -37,6 +37,8 @@ from melacli.runconfig import CotrainConfig, PretrainConfig
 from melacli.sac import SAC
 
 Reporter = Callable[[dict[str, Any]], None]
+UpdateJob = Future[list[dict[str, float]]] | list[dict[str, float]]
+"""SAC updates running in the learner thread, or their metrics when they ran in place."""
 
 SAC_METRICS = (
     "loss/critic",
@@ -257,7 +259,7 @@ class Trainer:
         bs = self.cfg.sac.batch_size
         return [self.sac.update(self.replay.sample(bs)) for _ in range(k)]
 
-    def _start_updates(self, k: int) -> Future[list[dict[str, float]]] | list[dict[str, float]]:
+    def _start_updates(self, k: int) -> UpdateJob:
         """Run ``k`` updates in the learner thread (``train.overlap``) or right away."""
         if k == 0:
             return []
@@ -265,9 +267,7 @@ class Trainer:
             return self._updates(k)
         return self._learner.submit(self._updates, k)
 
-    def _finish_updates(
-        self, job: Future[list[dict[str, float]]] | list[dict[str, float]]
-    ) -> list[dict[str, float]]:
+    def _finish_updates(self, job: UpdateJob) -> list[dict[str, float]]:
         """Wait for the updates and copy the new actor weights into the acting copy."""
         out = job.result() if isinstance(job, Future) else job
         if out:
@@ -298,7 +298,7 @@ class Trainer:
         start = time.perf_counter() - self.wall_s
         interval_t0, interval_s0 = time.perf_counter(), self.samples
         interrupted = False
-        job: Future[list[dict[str, float]]] | list[dict[str, float]] | None = None
+        job: UpdateJob | None = None
         with stop_on_signals() as flag:
             while self.samples < t.total_samples:
                 if flag["stop"]:

@@ -82,8 +82,6 @@ def _worker(conn: Connection, task: str, config: dict[str, Any], n_envs: int, se
 
 def _concat_infos(parts: list[dict[str, Any]]) -> dict[str, Any]:
     """Join per-worker info dicts along the batch axis (arrays, lists and reward-term dicts)."""
-    if len(parts) == 1:
-        return parts[0]  # freshly unpickled: nothing else holds it
     out: dict[str, Any] = {}
     for key, first in parts[0].items():
         values = [p[key] for p in parts]
@@ -210,7 +208,7 @@ class ProcVectorEnv(BatchEnv):
         actions = self._check_actions(actions)
         parts = self._call("step", self._split(actions))
         if len(parts) == 1:
-            return parts[0]
+            return parts[0]  # one worker: its freshly unpickled answer is the batch
         obs, reward, term, trunc = (np.concatenate([p[j] for p in parts]) for j in range(4))
         return obs, reward, term, trunc, _concat_infos([p[4] for p in parts])
 
