@@ -19,48 +19,52 @@ bf16 and ~25 min in fp32; two side by side take roughly 1.5x as long each.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
+import math
 import statistics
 import subprocess
 import sys
 from pathlib import Path
 
+from melacli.metrics import read_metrics
 
-def _rows(run: Path) -> list[dict[str, str]]:
-    with open(run / "metrics.csv", newline="") as f:
-        return list(csv.DictReader(f))
+
+def _columns(run: Path) -> dict[str, list[float]]:
+    return read_metrics(run / "metrics.csv")
 
 
 def _finished(run: Path) -> bool:
     if not (run / "metrics.csv").exists() or not (run / "config.json").exists():
         return False
     total = json.loads((run / "config.json").read_text())["train"]["total_samples"]
-    rows = _rows(run)
-    return bool(rows) and int(rows[-1]["samples"]) >= total
+    samples = _columns(run).get("samples", [])
+    return bool(samples) and int(samples[-1]) >= total
 
 
 def summarise(run: Path) -> dict[str, object]:
     """The figures of one run folder (see the module docstring)."""
     cfg = json.loads((run / "config.json").read_text())
-    rows = _rows(run)
-    evals = [r for r in rows if r.get("eval/success")]
+    cols = _columns(run)
+    samples = cols.get("samples", [])
+    success = cols.get("eval/success", [])
+    evals = [i for i, v in enumerate(success) if not math.isnan(v)]
     total = int(cfg["train"]["total_samples"])
-    tail = [float(r["train/return"]) for r in rows if r.get("train/return")]
+    tail = [v for v in cols.get("train/return", []) if not math.isnan(v)]
     tail = tail[-max(1, len(tail) // 10) :]
-    first_all = next((int(r["samples"]) for r in evals if float(r["eval/success"]) >= 1.0), None)
+    first_all = next((int(samples[i]) for i in evals if success[i] >= 1.0), None)
+    returns = cols.get("eval/return", [])
     return {
         "run": str(run),
         "config": "bf16 (fast)" if cfg["sac"]["autocast_bf16"] else "fp32 (plain)",
         "seed": cfg["train"]["seed"],
-        "samples": int(rows[-1]["samples"]) if rows else 0,
+        "samples": int(samples[-1]) if samples else 0,
         "total": total,
-        "last_success": float(evals[-1]["eval/success"]) if evals else None,
-        "last_return": float(evals[-1]["eval/return"]) if evals else None,
-        "best_success": max((float(r["eval/success"]) for r in evals), default=None),
+        "last_success": success[evals[-1]] if evals else None,
+        "last_return": returns[evals[-1]] if evals else None,
+        "best_success": max((success[i] for i in evals), default=None),
         "first_all_up": first_all,
         "train_return_last10pct": statistics.fmean(tail) if tail else None,
-        "wall_min": float(rows[-1]["wall_s"]) / 60 if rows else None,
+        "wall_min": cols["wall_s"][-1] / 60 if samples else None,
     }
 
 
