@@ -47,6 +47,9 @@ class ReplayBuffer:
             "next_obs": np.zeros((capacity, obs_dim), np.float32),
             "done": np.zeros(capacity, np.float32),
         }
+        # torch views of the arrays (same memory): index_select releases the GIL, numpy's
+        # fancy indexing does not, so a batch gathered on one thread does not stall another
+        self._views = {name: torch.from_numpy(arr) for name, arr in self.data.items()}
         self.ptr = 0
         self.size = 0
 
@@ -104,11 +107,14 @@ class ReplayBuffer:
         return self.rng.integers(0, self.size, size=batch_size)
 
     def sample(self, batch_size: int) -> dict[str, torch.Tensor]:
-        """A uniform batch as a dict of float32 tensors on ``device`` (see class docstring)."""
-        idx = self.sample_indices(batch_size)
+        """A uniform batch as a dict of float32 tensors on ``device`` (see class docstring).
+
+        The rows are copies: adding transitions afterwards does not change a drawn batch.
+        """
+        idx = torch.from_numpy(self.sample_indices(batch_size))
         return {
-            name: torch.from_numpy(arr[idx]).to(self.device, non_blocking=True)
-            for name, arr in self.data.items()
+            name: view.index_select(0, idx).to(self.device, non_blocking=True)
+            for name, view in self._views.items()
         }
 
     def state_dict(self, copy: bool = True) -> dict[str, Any]:

@@ -28,6 +28,7 @@ from melacli.config import StrictModel
 from melacli.env import layout
 from melacli.errors import MelaError
 from melacli.nets import Actor, TwinQ, build_actor
+from melacli.nets.critic import stack_legacy_critic_opt_state
 from melacli.robot import ACTION_HIGH, ACTION_LOW
 
 
@@ -529,7 +530,9 @@ class SAC:
         self.critic.load_state_dict(state["critic"])
         self.critic_target.load_state_dict(state["critic_target"])
         self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.critic_opt.load_state_dict(
+            stack_legacy_critic_opt_state(state["critic_opt"], self.critic.n_layers)
+        )
         self.alpha_opt.load_state_dict(state["alpha_opt"])
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])

@@ -254,18 +254,23 @@ class Trainer:
         save_policy(self.run_dir / "policy.pt", self.actor, self.meta, self.config_dict)
 
     # --- learner thread ------------------------------------------------------------------------
-    def _updates(self, k: int) -> list[dict[str, float]]:
-        """``k`` SAC updates on batches from the replay (its contents fixed meanwhile)."""
+    def _sample_batches(self, k: int) -> list[dict[str, torch.Tensor]]:
+        """The batches of the next ``k`` updates, drawn now (on the calling thread): the learner
+        never reads the replay, so transitions can be added while it runs."""
         bs = self.cfg.sac.batch_size
-        return [self.sac.update(self.replay.sample(bs)) for _ in range(k)]
+        return [self.replay.sample(bs) for _ in range(k)]
 
-    def _start_updates(self, k: int) -> UpdateJob:
-        """Run ``k`` updates in the learner thread (``train.overlap``) or right away."""
-        if k == 0:
+    def _updates(self, batches: list[dict[str, torch.Tensor]]) -> list[dict[str, float]]:
+        """One SAC update per batch."""
+        return [self.sac.update(batch) for batch in batches]
+
+    def _start_updates(self, batches: list[dict[str, torch.Tensor]]) -> UpdateJob:
+        """Run the updates in the learner thread (``train.overlap``) or right away."""
+        if not batches:
             return []
         if self._learner is None:
-            return self._updates(k)
-        return self._learner.submit(self._updates, k)
+            return self._updates(batches)
+        return self._learner.submit(self._updates, batches)
 
     def _finish_updates(self, job: UpdateJob) -> list[dict[str, float]]:
         """Wait for the updates and copy the new actor weights into the acting copy."""
@@ -305,30 +310,39 @@ class Trainer:
                     interrupted = True
                     break
                 if job is None:  # first step, or the step after an evaluation/log/checkpoint
-                    job, self.pending = self._start_updates(self.pending), 0
+                    job = self._start_updates(self._sample_batches(self.pending))
+                    self.pending = 0
                 # the learner runs the updates owed so far while this step is chosen and stepped
                 if self.samples < cfg.sac.warmup:
                     actions = self.rng.uniform(-1.0, 1.0, (n, 12)).astype(np.float32)
                 else:
                     actions = self.sac.act(obs, actor=self.acting)
                 next_obs, reward, term, trunc, info = self.venv.step(actions)
-                for m in self._finish_updates(job):
-                    for k in SAC_METRICS:
-                        if k in m:
-                            acc.setdefault(k, []).append(m[k])
-                job = None
+                # the learner works on batches drawn earlier: the replay may change meanwhile
                 self.replay.add_batch(obs, actions, reward, info["final_obs"], term)
                 obs = next_obs
                 self.samples += n
                 ready = self.samples >= cfg.sac.warmup and len(self.replay) >= cfg.sac.batch_size
                 self.pending = self.sac.num_updates_for(n) if ready else 0
-                if self.samples >= t.total_samples:
-                    self._finish_updates(self._start_updates(self.pending))
-                    self.pending = 0
-                elif self.samples < min(next_eval, next_log, next_ckpt):
-                    # nothing below reads the learner: start its next updates now (the result
-                    # is the same as starting them at the top of the next step)
-                    job, self.pending = self._start_updates(self.pending), 0
+                last = self.samples >= t.total_samples
+                # nothing before the next step reads the learner unless an evaluation, log or
+                # checkpoint is due: then draw the next batches now, while the learner runs (the
+                # same draws as after those, which do not touch the replay's RNG)
+                batches = (
+                    self._sample_batches(self.pending)
+                    if last or self.samples < min(next_eval, next_log, next_ckpt)
+                    else None
+                )
+                for m in self._finish_updates(job):
+                    for k in SAC_METRICS:
+                        if k in m:
+                            acc.setdefault(k, []).append(m[k])
+                job = None
+                if batches is not None:
+                    job, self.pending = self._start_updates(batches), 0
+                    if last:
+                        self._finish_updates(job)
+                        job = None
                 step_rewards.extend(reward.tolist())
                 for k, v in info["reward_terms"].items():
                     acc.setdefault(f"reward/{k}", []).append(float(v.mean()))

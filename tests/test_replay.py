@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from melacli.replay import ReplayBuffer
 
@@ -70,3 +71,19 @@ def test_errors() -> None:
         buf.add_batch(np.zeros((2, 3)), np.zeros((3, 2)), np.zeros(2), np.zeros((2, 3)), [0, 0])
     with pytest.raises(ValueError, match="capacity"):
         ReplayBuffer(5, 3, 2).load_state_dict(buf.state_dict())
+
+
+def test_a_drawn_batch_is_a_copy_and_matches_the_drawn_indices() -> None:
+    """The trainer draws the next batches while new transitions are added (and, once the buffer
+    is full, overwrite old ones): a drawn batch must not change."""
+    buf = ReplayBuffer(10, obs_dim=3, act_dim=2, seed=4)
+    _fill(buf, 0, 10)
+    twin = np.random.default_rng(4)
+    idx = twin.integers(0, 10, size=32)
+    batch = buf.sample(32)
+    np.testing.assert_array_equal(batch["reward"].numpy(), idx.astype(np.float32))
+    before = {k: v.clone() for k, v in batch.items()}
+    _fill(buf, 100, 10)  # overwrites every row
+    for k in batch:
+        assert torch.equal(batch[k], before[k])
+    assert buf.sample(4)["reward"].min().item() >= 100

@@ -306,3 +306,50 @@ def test_adam_step_equals_optimizer_step_bitwise(fused: bool) -> None:
         for name in ("step", "exp_avg", "exp_avg_sq"):
             assert torch.equal(sa["state"][k][name], sb["state"][k][name])
     assert float(sb["state"][0]["step"]) == 5.0
+
+
+def _legacy_critic(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A stacked TwinQ state in the pre-stacking layout (``q1.layers.{i}.weight`` ...)."""
+    out = {}
+    for name, v in state.items():
+        kind, i = name.rstrip("0123456789"), name[len(name.rstrip("0123456789")) :]
+        for k in (0, 1):
+            out[f"q{k + 1}.layers.{i}.{kind}"] = v[k].clone()
+    return out
+
+
+def _legacy_critic_opt(state: dict, n_layers: int) -> dict:
+    per_net = 2 * n_layers
+    old = {}
+    for j in range(per_net):
+        st = state["state"][j]
+        for k in (0, 1):
+            old[k * per_net + j] = {
+                "step": st["step"].clone(),
+                "exp_avg": st["exp_avg"][k].clone(),
+                "exp_avg_sq": st["exp_avg_sq"][k].clone(),
+            }
+    group = dict(state["param_groups"][0], params=list(range(2 * per_net)))
+    return {"state": old, "param_groups": [group]}
+
+
+def test_checkpoint_from_before_the_stacked_critics_resumes_exactly() -> None:
+    a = _make("expert", 3, autocast_bf16=True)
+    for i in range(3):
+        a.update(_robot_batch(32, seed=i))
+    buffer = io.BytesIO()
+    torch.save(a.state_dict(), buffer)  # a file's copy: nothing shared with ``a``
+    buffer.seek(0)
+    state = torch.load(buffer, weights_only=True)
+    n_layers = a.critic.n_layers
+    state["critic"] = _legacy_critic(state["critic"])
+    state["critic_target"] = _legacy_critic(state["critic_target"])
+    state["critic_opt"] = _legacy_critic_opt(state["critic_opt"], n_layers)
+    assert "q2.layers.2.bias" in state["critic"] and len(state["critic_opt"]["state"]) == 12
+    b = _make("expert", 4, autocast_bf16=True)
+    b.load_state_dict(state)
+    for i in range(3, 6):
+        batch = _robot_batch(32, seed=i)
+        assert a.update(batch) == b.update(batch)
+    for pa, pb in zip(_params(a), _params(b), strict=True):
+        assert torch.equal(pa, pb)

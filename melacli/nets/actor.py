@@ -88,8 +88,14 @@ class Actor(nn.Module):
         self.spec: dict[str, Any] = {}
 
     def split_output(self, out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, 2 * act_dim) network output -> (mean_pre_tanh, log_std), each (B, act_dim)."""
+        """(B, 2 * act_dim) network output -> (mean_pre_tanh, log_std), each (B, act_dim).
+
+        A bf16 raw log-std half is made contiguous before the squash: elementwise ops on a
+        strided bf16 slice take ~3x as long here, with the same values. (An fp32 slice stays as
+        it is: there the contiguous kernel rounds differently from the strided one.)"""
         mean, raw = out[..., : self.act_dim], out[..., self.act_dim :]
+        if raw.dtype == torch.bfloat16:
+            raw = raw.contiguous()
         return mean, squash_log_std(raw, self.log_std_min, self.log_std_max)
 
     def forward(self, obs: torch.Tensor) -> ActorOutput:  # pragma: no cover - abstract

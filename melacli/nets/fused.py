@@ -72,16 +72,18 @@ def fused_mlp(x: torch.Tensor, layers: Sequence[torch.nn.Linear]) -> torch.Tenso
     """Run ``layers`` (ReLU between them, none after the last) on ``x`` (B, in) in bf16 with
     oneDNN's fused linear+ReLU; no autograd graph. Returns (B, out) bf16, bit for bit what
     bf16 autocast's ``linear`` / ``relu`` sequence gives."""
+    return fused_linears(x, [(layer.weight, layer.bias) for layer in layers])
+
+
+def fused_linears(
+    x: torch.Tensor, layers: Sequence[tuple[torch.Tensor, torch.Tensor]]
+) -> torch.Tensor:
+    """:func:`fused_mlp` for layers given as ``(weight (out, in), bias (out,))`` pairs."""
     with torch.autocast("cpu", enabled=False):
         h = x.to(_BF16)
         last = len(layers) - 1
-        for i, layer in enumerate(layers):
+        for i, (weight, bias) in enumerate(layers):
             h = torch.ops.mkldnn._linear_pointwise(
-                h,
-                layer.weight.to(_BF16),
-                layer.bias.to(_BF16),
-                "relu" if i < last else "none",
-                [],
-                "",
+                h, weight.to(_BF16), bias.to(_BF16), "relu" if i < last else "none", [], ""
             )
     return h
