@@ -272,31 +272,45 @@ def adam_step(opt: torch.optim.Optimizer) -> None:
     what ``torch.optim.adam._fused_adam`` does for one device and dtype (add 1 to the step
     counters, then ``torch._fused_adam_``) on the optimiser's own state, so the numbers and
     ``state_dict()`` are the same. Anything else (first step, a missing gradient, amsgrad,
-    several groups, not fused) goes through ``opt.step()``.
+    several groups, not fused) goes through ``opt.step()``. The lists of state tensors are kept
+    on the optimiser between calls while its ``state`` is the same object (``load_state_dict``
+    replaces it).
     """
     groups = opt.param_groups
     group = groups[0]
     params: list[torch.Tensor] = group["params"]
-    if (
-        len(groups) != 1
-        or not isinstance(opt, torch.optim.Adam)
-        or not group.get("fused")
-        or group.get("amsgrad")
-        or group.get("decoupled_weight_decay")
-        or len(opt.state) != len(params)
-        or any(p.grad is None for p in params)
-    ):
+    cache = getattr(opt, "_mela_adam_cache", None)
+    if cache is None or cache[0] is not opt.state or cache[1] is not params:
+        cache = None
+        if (
+            len(groups) == 1
+            and isinstance(opt, torch.optim.Adam)
+            and group.get("fused")
+            and not group.get("amsgrad")
+            and not group.get("decoupled_weight_decay")
+            and len(opt.state) == len(params)
+        ):
+            states = [opt.state[p] for p in params]
+            cache = (
+                opt.state,
+                params,
+                [st["exp_avg"] for st in states],
+                [st["exp_avg_sq"] for st in states],
+                [st["step"] for st in states],
+            )
+            opt._mela_adam_cache = cache  # type: ignore[attr-defined]
+    grads = [p.grad for p in params]
+    if cache is None or any(g is None for g in grads):
         opt.step()
         return
-    states = [opt.state[p] for p in params]
-    steps = [st["step"] for st in states]
+    _, _, exp_avgs, exp_avg_sqs, steps = cache
     beta1, beta2 = group["betas"]
     torch._foreach_add_(steps, 1)
     torch._fused_adam_(
         params,
-        [p.grad for p in params],  # type: ignore[misc]
-        [st["exp_avg"] for st in states],
-        [st["exp_avg_sq"] for st in states],
+        grads,  # type: ignore[arg-type]
+        exp_avgs,
+        exp_avg_sqs,
         [],
         steps,
         amsgrad=False,
@@ -309,6 +323,12 @@ def adam_step(opt: torch.optim.Optimizer) -> None:
         grad_scale=None,
         found_inf=None,
     )
+
+
+def clear_grads(params: list[torch.Tensor]) -> None:
+    """``zero_grad(set_to_none=True)`` without the optimiser's hooks and profiler label."""
+    for p in params:
+        p.grad = None
 
 
 class SAC:
@@ -374,6 +394,7 @@ class SAC:
         self.n_updates = 0
         self._update_credit = 0.0
         self._critic_params: list[torch.Tensor] = list(self.critic.parameters())
+        self._actor_params: list[torch.Tensor] = list(self.actor.parameters())
         self._target_params: list[torch.Tensor] = list(self.critic_target.parameters())
 
     # ---------------------------------------------------------------------------- helpers
@@ -461,7 +482,7 @@ class SAC:
             target = reward + self.cfg.gamma * (1.0 - done) * soft_value
         q1, q2 = self._q(self.critic, obs, action)
         loss_q = critic_loss(q1, q2, target)
-        self.critic_opt.zero_grad(set_to_none=True)
+        clear_grads(self._critic_params)
         loss_q.backward()
         adam_step(self.critic_opt)
 
@@ -477,7 +498,7 @@ class SAC:
         else:
             loss_s = torch.zeros((), device=self.device)
         loss_pi = actor_loss(log_prob, torch.min(pq1, pq2), alpha, loss_s, self.cfg.smoothing_coef)
-        self.actor_opt.zero_grad(set_to_none=True)
+        clear_grads(self._actor_params)
         loss_pi.backward()
         adam_step(self.actor_opt)
 

@@ -306,6 +306,26 @@ def test_adam_step_equals_optimizer_step_bitwise(fused: bool) -> None:
         for name in ("step", "exp_avg", "exp_avg_sq"):
             assert torch.equal(sa["state"][k][name], sb["state"][k][name])
     assert float(sb["state"][0]["step"]) == 5.0
+    # a loaded state replaces the one adam_step kept lists of: the next steps use the new one
+    snapshot = io.BytesIO()
+    torch.save(oa.state_dict(), snapshot)
+    for _ in range(2):
+        grads = [torch.randn(p.shape, generator=g) for p in pa]
+        for p, q, gr in zip(pa, pb, grads):
+            p.grad, q.grad = gr.clone(), gr.clone()
+        oa.step()
+        adam_step(ob)
+    for opt in (oa, ob):  # each its own copy: load_state_dict keeps the tensors it is given
+        snapshot.seek(0)
+        opt.load_state_dict(torch.load(snapshot, weights_only=True))
+    grads = [torch.randn(p.shape, generator=g) for p in pa]
+    for p, q, gr in zip(pa, pb, grads):
+        p.grad, q.grad = gr.clone(), gr.clone()
+    oa.step()
+    adam_step(ob)
+    for p, q in zip(pa, pb):
+        assert torch.equal(p, q)
+    assert float(ob.state_dict()["state"][0]["step"]) == 6.0
 
 
 def _legacy_critic(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

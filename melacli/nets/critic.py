@@ -42,6 +42,7 @@ class TwinQ(nn.Module):
         self.act_dim = act_dim
         self.sizes = (obs_dim + act_dim, *hidden, 1)
         self.n_layers = len(self.sizes) - 1
+        self._names = [(f"weight{i}", f"bias{i}") for i in range(self.n_layers)]
         for i, (n_in, n_out) in enumerate(zip(self.sizes[:-1], self.sizes[1:])):
             self.register_parameter(f"weight{i}", nn.Parameter(torch.empty(2, n_out, n_in)))
             self.register_parameter(f"bias{i}", nn.Parameter(torch.empty(2, n_out)))
@@ -60,7 +61,13 @@ class TwinQ(nn.Module):
 
     def layer(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Stacked ``(weight (2, out, in), bias (2, out))`` of layer ``i``."""
-        return getattr(self, f"weight{i}"), getattr(self, f"bias{i}")
+        w, b = self._names[i]
+        return self._parameters[w], self._parameters[b]  # type: ignore[return-value]
+
+    def layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """``[layer(0), layer(1), ...]``."""
+        params = self._parameters
+        return [(params[w], params[b]) for w, b in self._names]  # type: ignore[misc]
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = torch.cat([obs, action.to(obs.dtype)], dim=-1)
@@ -73,18 +80,19 @@ class TwinQ(nn.Module):
     def _batched(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Both networks as one ``baddbmm`` per layer: x (B, in) -> (q1 (B,), q2 (B,))."""
         h = x.unsqueeze(0).expand(2, *x.shape)  # fp32 view; autocast casts it in baddbmm
-        for i in range(self.n_layers):
-            w, b = self.layer(i)
+        last = self.n_layers - 1
+        for i, (w, b) in enumerate(self.layers()):
             h = torch.baddbmm(b.unsqueeze(1), h, w.transpose(1, 2))
-            if i < self.n_layers - 1:
+            if i < last:
                 h = torch.relu(h)
         return h[0, :, 0], h[1, :, 0]
 
     def _separate(self, x: torch.Tensor, fused_path: bool) -> tuple[torch.Tensor, torch.Tensor]:
         """Each network on its slice of the parameters: x (B..., in) -> (q1 (B...), q2 (B...))."""
         out = []
+        stacked = self.layers()
         for k in range(2):
-            layers = [(w[k], b[k]) for w, b in map(self.layer, range(self.n_layers))]
+            layers = [(w[k], b[k]) for w, b in stacked]
             if fused_path:
                 h = fused.fused_linears(x, layers)
             else:
