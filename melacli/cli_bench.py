@@ -37,6 +37,10 @@ def register(bench_app: typer.Typer) -> None:
         sb3: Annotated[
             bool, typer.Option("--sb3/--no-sb3", help="also time Stable-Baselines3 SAC")
         ] = True,
+        sb3_threads: Annotated[
+            int | None,
+            typer.Option(min=1, help="torch threads of the SB3 run [default: torch's, all cores]"),
+        ] = None,
         out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
     ) -> None:
         """Samples/s of mela's pretrain loop (preset and plain settings) vs SB3 SAC, same env,
@@ -52,6 +56,7 @@ def register(bench_app: typer.Typer) -> None:
                 overrides=overrides,
                 repeats=repeats,
                 include_sb3=sb3,
+                sb3_threads=sb3_threads,
                 progress=lambda msg: status.update(msg),
             )
         cols = [

@@ -58,8 +58,10 @@ def test_bench_train_sb3_row() -> None:
             "overrides": TINY,
             "samples": 400,
             "warmup": 200,
+            "sb3_threads": 1,
         },
     )
+    assert "torch 1 thread(s)" in out["settings"]
     assert out["samples"] == 400
     assert out["timed_samples"] == 200
     for k in ("samples_per_s", "peak_rss_mb", "wall_s"):
@@ -74,10 +76,13 @@ def test_bench_train_ratio_and_rows(monkeypatch: pytest.MonkeyPatch) -> None:
     speeds = {"mela (quick)": [1000.0, 1200.0, 1100.0], "mela (plain)": [200.0] * 3}
     speeds["sb3 SAC"] = [100.0, 110.0, 90.0]
     calls: list[str] = []
+    sb3_kwargs: list[dict[str, Any]] = []
 
     def fake(module: str, fn: str, kwargs: dict[str, Any], progress: Any, label: str) -> dict:
         name = label.split("] ")[1].rstrip(": ")
         calls.append(name)
+        if fn == "sb3_run":
+            sb3_kwargs.append(kwargs)
         k = sum(c == name for c in calls) - 1
         return {
             "samples": kwargs["samples"],
@@ -93,7 +98,8 @@ def test_bench_train_ratio_and_rows(monkeypatch: pytest.MonkeyPatch) -> None:
 
     monkeypatch.setattr(bt, "run_isolated", fake)
     monkeypatch.setattr(bt, "sb3_available", lambda: True)
-    rows = bt.bench_train(samples=1000, warmup=100, repeats=3)
+    rows = bt.bench_train(samples=1000, warmup=100, repeats=3, sb3_threads=2)
+    assert [k["sb3_threads"] for k in sb3_kwargs] == [2, 2, 2]
     assert calls[:3] == ["mela (quick)", "mela (plain)", "sb3 SAC"]  # interleaved rounds
     by = {r["name"]: r for r in rows}
     assert by["mela (quick)"]["samples_per_s"] == 1100.0
@@ -112,6 +118,8 @@ def test_bench_train_without_sb3_is_a_clear_error(monkeypatch: pytest.MonkeyPatc
         bt.bench_train(samples=600, warmup=200)
     with pytest.raises(MelaError, match="warmup"):
         bt.bench_train(samples=100, warmup=200, include_sb3=False)
+    with pytest.raises(MelaError, match="sb3_threads"):
+        bt.bench_train(samples=600, warmup=200, include_sb3=False, sb3_threads=0)
 
 
 def test_bench_memory_small() -> None:

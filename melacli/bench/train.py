@@ -11,7 +11,10 @@ Rows (see :func:`bench_train`):
 - ``mela (plain)``: the same loop with the paper's plain settings: fp32, batch 128, one update
   per sample, one env, no overlap;
 - ``sb3 SAC``: ``stable_baselines3.SAC`` (optional dependency ``mela[bench]``) with the same
-  hidden sizes, batch 256, ``train_freq=1``, ``gradient_steps=1``, one env.
+  hidden sizes, batch 256, ``train_freq=1``, ``gradient_steps=1``, one env, and torch's default
+  number of intra-op threads (all cores; ``sb3_threads`` sets another). It is a one-process
+  loop, so a second thread is free for it: 15-20 % faster than one thread on the 2-core
+  development machine.
 
 ``samples_per_s`` is environment samples per wall second after the warm-up (random actions, no
 updates): from the metrics row at the warm-up to the last row, less the time of the final
@@ -267,10 +270,14 @@ def sb3_run(
     overrides: list[str],
     samples: int,
     warmup: int,
+    sb3_threads: int | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
-    """Stable-Baselines3 SAC on mela's env with the preset's env, sizes and torch threads."""
+    """Stable-Baselines3 SAC on mela's env with the preset's env and network sizes; torch
+    intra-op threads ``sb3_threads`` (None: torch's default, taken before anything sets it)."""
     import torch
+
+    threads = sb3_threads if sb3_threads is not None else torch.get_num_threads()
 
     try:
         from stable_baselines3 import SAC as SB3SAC
@@ -282,7 +289,7 @@ def sb3_run(
 
     cfg = resolve_config(stage, preset, overrides, samples, warmup)
     s = cfg.sac
-    torch.set_num_threads(cfg.train.torch_threads)
+    torch.set_num_threads(threads)
     every = max(samples // 20, 1)
 
     class Timer(BaseCallback):
@@ -328,7 +335,7 @@ def sb3_run(
         seed=cfg.train.seed,
         verbose=0,
     )
-    torch.set_num_threads(cfg.train.torch_threads)
+    torch.set_num_threads(threads)
     timer = Timer()
     model.learn(total_timesteps=samples, callback=timer, progress_bar=False)
     wall = time.perf_counter() - t0
@@ -351,7 +358,7 @@ def sb3_run(
         "wall_s": wall,
         "settings": (
             f"stable-baselines3 {stable_baselines3.__version__}, fp32, batch {SB3_BATCH}, "
-            f"UTD 1, 1 env, torch {cfg.train.torch_threads} thread(s)"
+            f"UTD 1, 1 env, torch {torch.get_num_threads()} thread(s)"
         ),
     }
 
@@ -369,6 +376,7 @@ def bench_train(
     overrides: list[str] | None = None,
     repeats: int = 1,
     include_sb3: bool = True,
+    sb3_threads: int | None = None,
     progress: Progress | None = None,
 ) -> list[dict[str, Any]]:
     """Train each configuration for ``samples`` samples (``warmup`` of them random) in a fresh
@@ -383,6 +391,8 @@ def bench_train(
         overrides: ``--set`` overrides applied to every configuration (e.g. smaller networks).
         repeats: interleaved rounds; medians reported, every round in ``runs``.
         include_sb3: also time Stable-Baselines3 (raises MelaError when it is not installed).
+        sb3_threads: torch intra-op threads of the SB3 run; None = torch's default (all
+            cores), the fair setting for a one-process loop.
         progress: called with status lines.
 
     Returns:
@@ -399,6 +409,8 @@ def bench_train(
         raise MelaError(f"warmup: {warmup} must be in [0, samples={samples})")
     if repeats < 1:
         raise MelaError(f"repeats: {repeats} must be at least 1")
+    if sb3_threads is not None and sb3_threads < 1:
+        raise MelaError(f"sb3_threads: {sb3_threads} must be at least 1 (or omitted)")
     if include_sb3 and not sb3_available():
         raise MelaError(SB3_HINT)
     extra = list(overrides or [])
@@ -411,7 +423,7 @@ def bench_train(
         ("mela (plain)", "mela_run", {"overrides": [*extra, *PLAIN]}),
     ]
     if include_sb3:
-        configs.append(("sb3 SAC", "sb3_run", {"overrides": extra}))
+        configs.append(("sb3 SAC", "sb3_run", {"overrides": extra, "sb3_threads": sb3_threads}))
     results: dict[str, list[dict[str, Any]]] = {name: [] for name, _, _ in configs}
     for r in range(repeats):
         for name, fn, kw in configs:
