@@ -36,3 +36,14 @@ def make_env() -> Iterator[Callable[..., LocomotionEnv]]:
     yield _make
     for env in made:
         env.close()
+
+
+@pytest.fixture
+def one_torch_thread() -> Iterator[None]:
+    """Small networks run fastest (and steadiest on a shared 2-core machine) on one thread."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -16,12 +16,7 @@ from melacli.nets.mlp import MLP
 OBS, ACT, HIDDEN = 25, 12, (64, 32)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _has_amx() -> bool:

@@ -10,14 +10,7 @@ import torch
 from melacli.env import layout
 from melacli.nets import ARCHITECTURES, ExpertMLP, MelaActor, MoeActor, TwinQ, build_actor
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small networks run fastest (and steadiest on a shared 2-core machine) on one thread."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 SMALL = {"n_experts": 4, "expert_hidden": (32, 16), "gate_hidden": (16, 16)}

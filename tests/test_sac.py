@@ -21,14 +21,7 @@ from melacli.sac import (
     tanh_gaussian_log_prob,
 )
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small networks run fastest (and steadiest on a shared 2-core machine) on one thread."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 SMALL_NET = {"expert_hidden": (32, 32)}
@@ -293,12 +286,17 @@ def test_adam_step_equals_optimizer_step_bitwise(fused: bool) -> None:
 
     (pa, oa), (pb, ob) = make(), make()
     g = torch.Generator().manual_seed(1)
-    for _ in range(5):
-        grads = [torch.randn(p.shape, generator=g) for p in pa]
-        for p, q, gr in zip(pa, pb, grads):
-            p.grad, q.grad = gr.clone(), gr.clone()
-        oa.step()
-        adam_step(ob)
+
+    def step_both(n: int) -> None:
+        """``n`` steps with the same random gradients: ``opt.step()`` on a, adam_step on b."""
+        for _ in range(n):
+            grads = [torch.randn(p.shape, generator=g) for p in pa]
+            for p, q, gr in zip(pa, pb, grads):
+                p.grad, q.grad = gr.clone(), gr.clone()
+            oa.step()
+            adam_step(ob)
+
+    step_both(5)
     for p, q in zip(pa, pb):
         assert torch.equal(p, q)
     sa, sb = oa.state_dict(), ob.state_dict()
@@ -309,20 +307,11 @@ def test_adam_step_equals_optimizer_step_bitwise(fused: bool) -> None:
     # a loaded state replaces the one adam_step kept lists of: the next steps use the new one
     snapshot = io.BytesIO()
     torch.save(oa.state_dict(), snapshot)
-    for _ in range(2):
-        grads = [torch.randn(p.shape, generator=g) for p in pa]
-        for p, q, gr in zip(pa, pb, grads):
-            p.grad, q.grad = gr.clone(), gr.clone()
-        oa.step()
-        adam_step(ob)
+    step_both(2)
     for opt in (oa, ob):  # each its own copy: load_state_dict keeps the tensors it is given
         snapshot.seek(0)
         opt.load_state_dict(torch.load(snapshot, weights_only=True))
-    grads = [torch.randn(p.shape, generator=g) for p in pa]
-    for p, q, gr in zip(pa, pb, grads):
-        p.grad, q.grad = gr.clone(), gr.clone()
-    oa.step()
-    adam_step(ob)
+    step_both(1)
     for p, q in zip(pa, pb):
         assert torch.equal(p, q)
     assert float(ob.state_dict()["state"][0]["step"]) == 6.0
