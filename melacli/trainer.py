@@ -325,9 +325,9 @@ class Trainer:
                 ready = self.samples >= cfg.sac.warmup and len(self.replay) >= cfg.sac.batch_size
                 self.pending = self.sac.num_updates_for(n) if ready else 0
                 last = self.samples >= t.total_samples
-                # nothing before the next step reads the learner unless an evaluation, log or
-                # checkpoint is due: then draw the next batches now, while the learner runs (the
-                # same draws as after those, which do not touch the replay's RNG)
+                # unless an evaluation, log or checkpoint is due, draw the next batches now,
+                # while the learner runs; when one is due, the draws wait for the top of the next
+                # step (a checkpoint stores the replay's RNG as it is before them)
                 batches = (
                     self._sample_batches(self.pending)
                     if last or self.samples < min(next_eval, next_log, next_ckpt)

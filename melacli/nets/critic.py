@@ -10,7 +10,7 @@ CPU it gives bit for bit the numbers, gradients included, of two separate networ
 it). Without autocast (fp32), batched and separate matmuls round differently, so the fp32 path
 runs each network on its own slice of the stacked parameters, exactly as two ``nn.Linear``
 stacks would. Without gradients, under CPU bf16 autocast, each network goes through
-:func:`melacli.nets.fused.fused_mlp` (oneDNN linear with fused ReLU).
+:func:`melacli.nets.fused.fused_linears` (oneDNN linear with fused ReLU).
 
 Checkpoints written before the stacking (``q1.layers.{i}.weight`` ...) load unchanged:
 :meth:`TwinQ._load_from_state_dict` stacks the old keys.
