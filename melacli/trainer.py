@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -276,9 +277,46 @@ class Trainer:
         """Wait for the updates and copy the new actor weights into the acting copy."""
         out = job.result() if isinstance(job, Future) else job
         if out:
-            with torch.no_grad():
-                torch._foreach_copy_(self._acting_params, self._learner_params)
+            self._sync_acting()
         return out
+
+    def _sync_acting(self) -> None:
+        """Acting copy <- learner's actor (weights and buffers)."""
+        with torch.no_grad():
+            torch._foreach_copy_(self._acting_params, self._learner_params)
+
+    def _hand_over(
+        self, job: UpdateJob, batches: list[dict[str, torch.Tensor]]
+    ) -> tuple[list[dict[str, float]], UpdateJob | None]:
+        """Finish ``job`` and start the updates of ``batches``: (job's metrics, the new job).
+
+        When both run in the learner thread, the new updates are queued *before* waiting, so the
+        learner goes straight on instead of idling until this thread wakes up (~0.6 ms a step
+        measured here): it first copies the finished job's weights into the acting copy (what
+        :meth:`_finish_updates` does on this thread), then runs the new updates. This thread
+        returns once that copy is made, so it acts with the same weights as before and every
+        number stays the same.
+        """
+        if self._learner is None or not isinstance(job, Future) or not batches:
+            out = self._finish_updates(job)
+            return out, (self._start_updates(batches) if batches else None)
+        copied = threading.Event()
+        previous = job
+
+        def copy_then_update() -> list[dict[str, float]]:
+            try:
+                if previous.result():  # done: one learner thread runs jobs in order
+                    self._sync_acting()
+            finally:
+                copied.set()
+            return self._updates(batches)
+
+        following = self._learner.submit(copy_then_update)
+        out = previous.result()
+        copied.wait()
+        if following.done() and following.exception() is not None:
+            following.result()  # re-raise the learner's error here
+        return out, following
 
     # --- loop ----------------------------------------------------------------------------------
     def run(
@@ -333,14 +371,14 @@ class Trainer:
                     if last or self.samples < min(next_eval, next_log, next_ckpt)
                     else None
                 )
-                for m in self._finish_updates(job):
+                finished, job = self._hand_over(job, batches or [])
+                for m in finished:
                     for k in SAC_METRICS:
                         if k in m:
                             acc.setdefault(k, []).append(m[k])
-                job = None
                 if batches is not None:
-                    job, self.pending = self._start_updates(batches), 0
-                    if last:
+                    self.pending = 0
+                    if last and job is not None:
                         self._finish_updates(job)
                         job = None
                 step_rewards.extend(reward.tolist())

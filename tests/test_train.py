@@ -296,6 +296,18 @@ def test_env_worker_processes_do_not_change_the_run(tmp_path: Path) -> None:
     _assert_same_metrics(a, tmp_path / "b")
 
 
+@pytest.mark.parametrize("updates_per_step", ["1.0", "0.375"])
+def test_learner_thread_does_not_change_the_run(tmp_path: Path, updates_per_step: str) -> None:
+    """Updates in the learner thread (queued behind the running ones, the acting copy taken
+    between them) give the run of updates made in place; at 0.375 updates per sample some
+    steps owe none, so the queue empties and refills."""
+    ups = f"sac.updates_per_step={updates_per_step}"
+    train_tiny("fall-recovery", tmp_path / "a", SHORT, ups)
+    train_tiny("fall-recovery", tmp_path / "b", SHORT, ups, "train.overlap=false")
+    _assert_same_training_state(load_checkpoint(tmp_path / "a"), load_checkpoint(tmp_path / "b"))
+    _assert_same_metrics(tmp_path / "a", tmp_path / "b")
+
+
 def test_ctrl_c_with_env_worker_processes_resumes_exactly(tmp_path: Path) -> None:
     """Ctrl-C reaches the whole process group: the workers ignore it, so the interrupted run
     can still save their env states."""
