@@ -31,7 +31,7 @@ def register(bench_app: typer.Typer) -> None:
         samples: Annotated[int, typer.Option(min=1, help="samples per run")] = 20_000,
         warmup: Annotated[int, typer.Option(min=0, help="random-action samples first")] = 2_000,
         stage: Annotated[str, typer.Option(help="fall-recovery or trotting")] = "fall-recovery",
-        preset: Annotated[str, typer.Option(help="preset of the fast mela row")] = "quick",
+        preset: Annotated[str, typer.Option(help="preset of the fast mela row")] = "fast",
         overrides: SetOpt = None,
         repeats: Annotated[int, typer.Option(min=1, help="interleaved rounds (median)")] = 1,
         sb3: Annotated[

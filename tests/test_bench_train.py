@@ -30,7 +30,7 @@ def test_bench_train_mela_rows() -> None:
     rows = bench_train(
         samples=600, warmup=200, overrides=TINY, include_sb3=False, progress=lines.append
     )
-    assert [r["name"] for r in rows] == ["mela (quick)", "mela (plain)"]
+    assert [r["name"] for r in rows] == ["mela (fast)", "mela (plain)"]
     for r in rows:
         assert r["samples"] == 600
         assert r["timed_samples"] == 400
@@ -73,7 +73,7 @@ def test_bench_train_ratio_and_rows(monkeypatch: pytest.MonkeyPatch) -> None:
     """Row assembly without subprocesses: medians, max RSS, ratios against SB3."""
     import melacli.bench.train as bt
 
-    speeds = {"mela (quick)": [1000.0, 1200.0, 1100.0], "mela (plain)": [200.0] * 3}
+    speeds = {"mela (fast)": [1000.0, 1200.0, 1100.0], "mela (plain)": [200.0] * 3}
     speeds["sb3 SAC"] = [100.0, 110.0, 90.0]
     calls: list[str] = []
     sb3_kwargs: list[dict[str, Any]] = []
@@ -100,14 +100,14 @@ def test_bench_train_ratio_and_rows(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(bt, "sb3_available", lambda: True)
     rows = bt.bench_train(samples=1000, warmup=100, repeats=3, sb3_threads=2)
     assert [k["sb3_threads"] for k in sb3_kwargs] == [2, 2, 2]
-    assert calls[:3] == ["mela (quick)", "mela (plain)", "sb3 SAC"]  # interleaved rounds
+    assert calls[:3] == ["mela (fast)", "mela (plain)", "sb3 SAC"]  # interleaved rounds
     by = {r["name"]: r for r in rows}
-    assert by["mela (quick)"]["samples_per_s"] == 1100.0
-    assert by["mela (quick)"]["ratio"] == pytest.approx(11.0)
+    assert by["mela (fast)"]["samples_per_s"] == 1100.0
+    assert by["mela (fast)"]["ratio"] == pytest.approx(11.0)
     assert by["mela (plain)"]["ratio"] == pytest.approx(2.0)
     assert by["sb3 SAC"]["ratio"] == 1.0
-    assert by["mela (quick)"]["peak_rss_mb"] == 402.0
-    assert by["mela (quick)"]["runs"] == speeds["mela (quick)"]
+    assert by["mela (fast)"]["peak_rss_mb"] == 402.0
+    assert by["mela (fast)"]["runs"] == speeds["mela (fast)"]
 
 
 def test_bench_train_without_sb3_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -6,8 +6,8 @@ a fresh Python subprocess, so imports, allocator state and peak resident memory 
 Rows (see :func:`bench_train`):
 
 - ``mela (<preset>)``: :class:`melacli.trainer.Trainer` exactly as ``mela pretrain`` runs it with
-  the preset (``quick``: bf16 autocast, batch 512, one update per 4 samples, 8 envs on 2
-  threads, updates overlapping env stepping in a learner thread);
+  the preset (default ``fast``: bf16 autocast, batch 512, one update per 10 samples, 10 envs
+  in one worker process, updates overlapping env stepping in a learner thread);
 - ``mela (plain)``: the same loop with the paper's plain settings: fp32, batch 128, one update
   per sample, one env, no overlap;
 - ``sb3 SAC``: ``stable_baselines3.SAC`` (optional dependency ``mela[bench]``) with the same
@@ -372,7 +372,7 @@ def bench_train(
     samples: int = 20_000,
     warmup: int = 2_000,
     stage: str = "fall-recovery",
-    preset: str | None = "quick",
+    preset: str | None = "fast",
     overrides: list[str] | None = None,
     repeats: int = 1,
     include_sb3: bool = True,
