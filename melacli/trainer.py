@@ -305,8 +305,8 @@ class Trainer:
 
         def copy_then_update() -> list[dict[str, float]]:
             try:
-                if previous.result():  # done: one learner thread runs jobs in order
-                    self._sync_acting()
+                previous.result()  # done (one learner thread runs jobs in order); re-raises
+                self._sync_acting()  # a Future always holds at least one update
             finally:
                 copied.set()
             return self._updates(batches)
