@@ -6,7 +6,7 @@ a fresh Python subprocess, so imports, allocator state and peak resident memory 
 Rows (see :func:`bench_train`):
 
 - ``mela (<preset>)``: :class:`melacli.trainer.Trainer` exactly as ``mela pretrain`` runs it with
-  the preset (default ``fast``: bf16 autocast, batch 512, one update per 10 samples, 10 envs
+  the preset (default ``fast``: bf16 autocast, batch 256, one update per 10 samples, 10 envs
   in one worker process, updates overlapping env stepping in a learner thread);
 - ``mela (plain)``: the same loop with the paper's plain settings: fp32, batch 128, one update
   per sample, one env, no overlap;
