@@ -302,11 +302,15 @@ class Trainer:
             return out, (self._start_updates(batches) if batches else None)
         copied = threading.Event()
         previous = job
+        errors: list[BaseException] = []
 
         def copy_then_update() -> list[dict[str, float]]:
             try:
                 previous.result()  # done (one learner thread runs jobs in order); re-raises
                 self._sync_acting()  # a Future always holds at least one update
+            except BaseException as e:
+                errors.append(e)
+                raise
             finally:
                 copied.set()
             return self._updates(batches)
@@ -314,8 +318,8 @@ class Trainer:
         following = self._learner.submit(copy_then_update)
         out = previous.result()
         copied.wait()
-        if following.done() and following.exception() is not None:
-            following.result()  # re-raise the learner's error here
+        if errors:
+            raise errors[0]  # the copy failed in the learner thread: raise it here, now
         return out, following
 
     # --- loop ----------------------------------------------------------------------------------
