@@ -78,6 +78,9 @@ def atomic_torch_save(path: Path, obj: Any) -> None:
 
 def describe_interface(env_cfg: dict[str, Any]) -> dict[str, Any]:
     """Observation layout, action bounds, filter and rates: what a controller needs."""
+    from melacli.env.control import ActionMap
+
+    amap = ActionMap.from_config(env_cfg.get("action", {"mapping": "joint-range"}))
     return {
         "observation": {
             "dim": layout.OBS_DIM,
@@ -89,9 +92,10 @@ def describe_interface(env_cfg: dict[str, Any]) -> dict[str, Any]:
         "action": {
             "dim": layout.ACT_DIM,
             "joints": list(robot.JOINT_NAMES),
-            "low_rad": robot.ACTION_LOW.tolist(),
-            "high_rad": robot.ACTION_HIGH.tolist(),
+            "low_rad": amap.low.tolist(),
+            "high_rad": amap.high.tolist(),
             "mapping": "q_ref = low + (a + 1) / 2 * (high - low), a = tanh(mean) in [-1, 1]",
+            "kind": amap.mapping,
         },
         "control": {
             "policy_hz": env_cfg.get("policy_hz"),

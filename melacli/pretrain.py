@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from melacli.checkpoint import load_checkpoint, load_policy, new_run_dir, read_json
+from melacli.env.config import upgrade_env_dict
 from melacli.errors import MelaError
 from melacli.nets import build_actor
 from melacli.runconfig import CotrainConfig, PretrainConfig
@@ -35,7 +36,17 @@ def pretrain(
     """Train one expert from scratch in a new run folder."""
     run_dir = _make_dir(out, runs_root, stage)
     actor = expert_actor(cfg, cfg.train.seed)
-    trainer = Trainer(cfg, actor, run_dir, "pretrain", stage, device=device)
+    extra: dict[str, Any] = {}
+    if cfg.imitation.samples > 0:
+        if stage != "trotting":
+            raise MelaError(
+                "imitation.samples: the reference fit is for the trotting expert; "
+                "set it to 0 for this stage"
+            )
+        from melacli.imitation import fit_actor
+
+        extra["imitation"] = fit_actor(actor, cfg.imitation, cfg.env, cfg.train.seed)
+    trainer = Trainer(cfg, actor, run_dir, "pretrain", stage, device=device, extra_meta=extra)
     return trainer.run(report=report)
 
 
@@ -122,6 +133,8 @@ def resume(
         )
     state = load_checkpoint(run)
     data = read_json(run / "config.json")
+    if isinstance(data, dict) and isinstance(data.get("env"), dict):
+        data["env"] = upgrade_env_dict(data["env"])
     from pydantic import ValidationError
 
     from melacli.config import format_validation_error

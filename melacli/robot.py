@@ -30,6 +30,8 @@ ACTION_BOUNDS_BY_KIND = {
     "HipY": (-2.7925, 0.3491),
     "Knee": (0.6981, 2.7925),
 }
+# The nominal stance (rad): the centre of the default action box (melacli.env.control.ActionMap).
+STANCE_BY_KIND = {"HipX": 0.0, "HipY": -0.8, "Knee": 1.6}
 # Peak torques (Nm) and peak speeds (rad/s) of table S2.
 PEAK_TORQUE = {"HipX": 75.0, "HipY": 75.0, "Knee": 110.0}
 RATED_SPEED = {"HipX": 13.0, "HipY": 13.0, "Knee": 13.0}
@@ -51,6 +53,8 @@ ACTION_LOW = _per_joint(ACTION_BOUNDS_BY_KIND)[:, 0]
 """(12,) lower reference bound per joint (rad)."""
 ACTION_HIGH = _per_joint(ACTION_BOUNDS_BY_KIND)[:, 1]
 """(12,) upper reference bound per joint (rad)."""
+STANCE = _per_joint(STANCE_BY_KIND)
+"""(12,) nominal standing joint angles (rad)."""
 TORQUE_LIMIT = _per_joint(PEAK_TORQUE)
 """(12,) peak torque per joint (Nm)."""
 SPEED_LIMIT = _per_joint(RATED_SPEED)
@@ -58,7 +62,8 @@ SPEED_LIMIT = _per_joint(RATED_SPEED)
 
 
 def action_to_reference(action: np.ndarray) -> np.ndarray:
-    """Map actions in [-1, 1]^12 to joint references (rad): low + (a + 1) / 2 * (high - low)."""
+    """Map actions in [-1, 1]^12 to joint references (rad) under the ``joint-range`` mapping:
+    low + (a + 1) / 2 * (high - low). An env's own mapping is ``env.action_map``."""
     return ACTION_LOW + (np.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (ACTION_HIGH - ACTION_LOW)
 
 

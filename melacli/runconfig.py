@@ -13,6 +13,7 @@ from pydantic import Field
 from melacli.config import StrictModel, build_config
 from melacli.env.config import EnvConfig
 from melacli.env.tasks import default_env_config_dict
+from melacli.imitation import ImitationConfig
 from melacli.sac import SACConfig
 
 STAGES = ("fall-recovery", "trotting", "cotrain")
@@ -55,6 +56,7 @@ class PretrainConfig(StrictModel):
     env: EnvConfig
     sac: SACConfig = Field(default_factory=SACConfig)
     train: TrainConfig = Field(default_factory=TrainConfig)
+    imitation: ImitationConfig = Field(default_factory=ImitationConfig)
 
 
 class CotrainConfig(StrictModel):

@@ -17,7 +17,7 @@ import copy
 import ctypes
 import math
 from collections.abc import Iterable, Iterator
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -68,6 +68,15 @@ class SACConfig(StrictModel):
         default=2.0,
         ge=0,
         description="weight of the smoothing loss J = ||mu(s) - q||_2 (eq. 1); 0 = off",
+    )
+    warmup_actions: Literal["uniform", "policy"] = Field(
+        default="uniform",
+        description="warm-up actions: uniform in [-1, 1] or the (initial) policy's own samples",
+    )
+    actor_delay: int = Field(
+        default=0,
+        ge=0,
+        description="first updates that train the critics only (actor and temperature frozen)",
     )
     init_alpha: float = Field(default=0.1, gt=0, le=100, description="initial entropy temperature")
     target_entropy: float | None = Field(
@@ -486,6 +495,9 @@ class SAC:
         loss_q.backward()
         adam_step(self.critic_opt)
 
+        if self.n_updates < self.cfg.actor_delay:
+            return self._critic_only_tail(loss_q, q1)
+
         # actor: maximise min-Q plus entropy, minus the smoothing loss (eq. 1)
         new_action, log_prob, mean, gate = self._policy(obs)
         with self._frozen_critic():
@@ -526,6 +538,23 @@ class SAC:
             metrics["gate/max_mean"] = gate.detach().float().max(-1).values.mean()
         values = torch.stack([v.float() for v in metrics.values()]).cpu().tolist()
         return dict(zip(metrics, values))
+
+    def _critic_only_tail(self, loss_q: torch.Tensor, q1: torch.Tensor) -> dict[str, float]:
+        """End of an update during ``actor_delay``: target critics only (actor, temperature
+        frozen); the actor's metrics are reported as 0."""
+        with torch.no_grad():
+            torch._foreach_lerp_(self._target_params, self._critic_params, self.cfg.tau)
+        self.n_updates += 1
+        zero = 0.0
+        return {
+            "loss/critic": float(loss_q.detach()),
+            "loss/actor": zero,
+            "loss/smoothing": zero,
+            "loss/alpha": zero,
+            "alpha": float(self.alpha),
+            "entropy": zero,
+            "q/mean": float(q1.detach().mean()),
+        }
 
     # ---------------------------------------------------------------------------- state
 

@@ -28,6 +28,7 @@ from melacli.checkpoint import (
     make_meta,
     save_policy,
 )
+from melacli.env.control import ActionMap
 from melacli.env.locomotion import LocomotionEnv
 from melacli.env.procvec import ProcVectorEnv
 from melacli.env.vector import VectorEnv
@@ -159,7 +160,10 @@ class Trainer:
             if t.env_processes > 0
             else VectorEnv(self.task, t.n_envs, cfg.env, t.n_threads, t.seed)
         )
-        self.sac = SAC(cfg.sac, actor, device=device, seed=t.seed)
+        amap = ActionMap.from_config(cfg.env.action)
+        self.sac = SAC(
+            cfg.sac, actor, device=device, seed=t.seed, action_low=amap.low, action_high=amap.high
+        )
         self.actor = self.sac.actor
         self.replay = ReplayBuffer(
             min(cfg.sac.buffer_size, t.total_samples), device=self.sac.device, seed=t.seed + 1
@@ -355,7 +359,7 @@ class Trainer:
                     job = self._start_updates(self._sample_batches(self.pending))
                     self.pending = 0
                 # the learner runs the updates owed so far while this step is chosen and stepped
-                if self.samples < cfg.sac.warmup:
+                if self.samples < cfg.sac.warmup and cfg.sac.warmup_actions == "uniform":
                     actions = self.rng.uniform(-1.0, 1.0, (n, 12)).astype(np.float32)
                 else:
                     actions = self.sac.act(obs, actor=self.acting)

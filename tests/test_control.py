@@ -175,10 +175,11 @@ def test_reference_reaches_target_in_one_period_when_slow(make_env) -> None:
     env.reset(seed=0, options={"pose": "stand", "yaw": 0.0})
     q0 = env.physics.joint_reference()
     target = q0 + 0.1  # 2.5 rad/s < 13 rad/s
-    env.step(robot.reference_to_action(target).astype(np.float32))
+    amap = env.action_map
+    env.step(amap.to_action(target).astype(np.float32))
     np.testing.assert_allclose(env.physics.joint_reference(), target, atol=1e-9)
-    far = np.clip(q0 + 1.0, robot.ACTION_LOW, robot.ACTION_HIGH)
-    env.step(robot.reference_to_action(far).astype(np.float32))
+    far = np.clip(q0 + 1.0, amap.low, amap.high)
+    env.step(amap.to_action(far).astype(np.float32))
     moved = env.physics.joint_reference() - target
     np.testing.assert_allclose(
         np.abs(moved), np.minimum(np.abs(far - target), 13.0 * 0.04), atol=1e-9

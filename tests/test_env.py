@@ -14,6 +14,7 @@ from gymnasium.utils.env_checker import check_env
 import melacli.env  # noqa: F401  (registers the env ids)
 from melacli import robot
 from melacli.env import layout, poses
+from melacli.env.control import ActionMap
 from melacli.env.gait import phase_vector
 from melacli.env.physics import rot_z
 from melacli.env.tasks import TABLE_S4, TASKS
@@ -28,9 +29,10 @@ def random_actions(seed: int, n: int) -> np.ndarray:
 
 
 def hold_action(joints: np.ndarray) -> np.ndarray:
-    """The action whose reference is ``joints`` clipped to the action bounds."""
-    q = np.clip(joints, robot.ACTION_LOW, robot.ACTION_HIGH)
-    return robot.reference_to_action(q).astype(np.float32)
+    """The action whose reference is ``joints`` clipped to the default action bounds."""
+    amap = ActionMap.from_config(None)
+    q = np.clip(joints, amap.low, amap.high)
+    return amap.to_action(q).astype(np.float32)
 
 
 def rollout(env, seed: int, n: int, options: dict | None = None):

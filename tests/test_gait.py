@@ -82,13 +82,14 @@ def test_swing_feet_lift_stance_feet_stay_down(gait: ReferenceGait) -> None:
     assert z_max - gait.z0 == pytest.approx(gait.cfg.swing_height, rel=1e-3)
 
 
-def test_stance_foot_moves_back_at_the_reference_speed(gait: ReferenceGait) -> None:
+def test_stance_foot_moves_back_at_the_stride_speed(gait: ReferenceGait) -> None:
+    """In stance the foot sweeps back at stride_gain * forward_speed (relative to the hip)."""
     dt = 1e-3
     p = 0.1  # FL in stance
     x0, _ = gait.foot_targets(p)
     x1, _ = gait.foot_targets(p + dt / gait.period)
     v = (x1 - x0) / dt
-    assert v[0] == pytest.approx(-gait.cfg.forward_speed, rel=1e-6)
+    assert v[0] == pytest.approx(-gait.cfg.stride_gain * gait.cfg.forward_speed, rel=1e-6)
 
 
 def test_joint_references_within_action_bounds(gait: ReferenceGait) -> None:

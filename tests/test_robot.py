@@ -122,7 +122,7 @@ def test_nominal_stance_holds_still_for_5_s(make_env) -> None:
     env.reset(seed=0, options={"pose": "stand", "yaw": 0.0})
     p = env.physics
     h0, xy0 = p.base_height(), p.base_pos()[:2]
-    action = robot.reference_to_action(poses.NOMINAL.joints).astype(np.float32)
+    action = env.action_map.to_action(poses.NOMINAL.joints).astype(np.float32)
     heights = []
     for _ in range(env.max_steps):
         env.step(action)

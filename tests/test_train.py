@@ -28,6 +28,7 @@ from helpers_train import (
 from melacli import __version__, robot
 from melacli.checkpoint import load_checkpoint, load_policy, make_meta, save_policy
 from melacli.env import layout
+from melacli.env.control import ActionMap
 from melacli.errors import MelaError
 from melacli.nets import build_actor
 from melacli.pretrain import cotrain, cotrain_actor, resume
@@ -90,8 +91,10 @@ def test_pretrain_run_folder_holds_every_artifact() -> None:
     act = meta["action"]
     assert act["dim"] == layout.ACT_DIM
     assert act["joints"] == list(robot.JOINT_NAMES)
-    np.testing.assert_array_equal(act["low_rad"], robot.ACTION_LOW)
-    np.testing.assert_array_equal(act["high_rad"], robot.ACTION_HIGH)
+    amap = ActionMap.from_config(None)  # the run used the default mapping (stance box)
+    assert act["kind"] == "stance-box"
+    np.testing.assert_array_equal(act["low_rad"], amap.low)
+    np.testing.assert_array_equal(act["high_rad"], amap.high)
     spec = meta["actor"]
     assert spec["arch"] == "expert"
     assert spec["expert_hidden"] == [32, 32]

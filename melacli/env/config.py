@@ -6,9 +6,9 @@ filled in by :func:`melacli.env.tasks.default_env_config`.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from melacli.config import StrictModel
 
@@ -34,11 +34,48 @@ class RewardWeights(StrictModel):
     goal_position: float = Field(0.0, ge=0, description="base position vs goal position")
 
 
+ActionMapping = Literal["stance-box", "joint-range"]
+ContactTermination = Literal["non-foot", "trunk"]
+
+
+class ActionConfig(StrictModel):
+    """What an action in [-1, 1]^12 means: ``q_ref = low + (a + 1) / 2 * (high - low)`` (rad).
+
+    ``stance-box`` (default): a box of half-widths ``box_rad`` (hip roll, hip pitch, knee)
+    around the nominal stance (hip pitch -0.8, knee 1.6), cut to the joint bounds, so a = 0 is
+    the stance. ``joint-range`` (the paper read literally, ``a = q_bar * a_hat``): the authors'
+    logged per-joint bounds, so a = 0 is mid-range (hip pitch -1.22, knee 1.75). Every expert
+    of one MELA policy must share one mapping.
+    """
+
+    mapping: ActionMapping = Field("stance-box", description="stance-box | joint-range")
+    box_rad: tuple[float, float, float] = Field(
+        (0.45, 0.9, 0.9),
+        description="stance-box half-widths (hip roll, hip pitch, knee) in rad",
+    )
+
+    @field_validator("box_rad")
+    @classmethod
+    def _positive(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(0.0 < x <= 3.2 for x in v):
+            raise ValueError("each half-width must lie in (0, 3.2] rad")
+        return v
+
+
 class GaitConfig(StrictModel):
     """The reference diagonal trot (the maker's gait is not public; this one is ours)."""
 
     period_s: float = Field(0.6, gt=0.1, le=2.0, description="gait period T (s); 1.67 Hz")
-    forward_speed: float = Field(0.3, ge=0.0, le=1.5, description="reference speed (m/s)")
+    forward_speed: float = Field(
+        0.3, ge=0.0, le=1.5, description="reference (desired) forward speed (m/s)"
+    )
+    stride_gain: float = Field(
+        1.7,
+        gt=0.0,
+        le=4.0,
+        description="feet sweep at stride_gain * forward_speed in stance; 1.7 makes the open-loop "
+        "gait move at forward_speed on flat ground (1.0: 0.14 m/s at 0.3)",
+    )
     swing_height: float = Field(0.08, gt=0.0, le=0.2, description="foot apex height (m)")
     hip_pitch: float = Field(-0.8, description="nominal hip pitch of the stance (rad)")
     knee: float = Field(1.6, description="nominal knee angle of the stance (rad)")
@@ -64,7 +101,26 @@ class EnvConfig(StrictModel):
         0.05, ge=0, le=1, description="uniform joint noise at reset (rad)"
     )
     terminate_on_body_contact: bool = Field(True, description="end on non-foot ground contact")
+    termination_contact: ContactTermination = Field(
+        "non-foot",
+        description="which ground contact ends an episode: trunk (the trunk geom) or non-foot "
+        "(any geom but the feet: note S2 read literally)",
+    )
     terminate_on_tilt: bool = Field(True, description="end when the body tilts past max_tilt_deg")
     max_tilt_deg: float = Field(90.0, gt=0, le=180, description="tilt threshold (deg)")
+    action: ActionConfig = Field(default_factory=ActionConfig)
     gait: GaitConfig = Field(default_factory=GaitConfig)
     reward: RewardWeights = Field(default_factory=RewardWeights)
+
+
+def upgrade_env_dict(env: dict[str, Any]) -> dict[str, Any]:
+    """A stored env config with the keys it lacks set to what they meant before they existed:
+    the full joint-range action mapping, termination on any non-foot contact, and feet that
+    sweep at the reference speed (stride_gain 1). Returns a new dict."""
+    out = dict(env)
+    out.setdefault("action", {"mapping": "joint-range"})
+    out.setdefault("termination_contact", "non-foot")
+    gait = dict(out.get("gait") or {})
+    gait.setdefault("stride_gain", 1.0)
+    out["gait"] = gait
+    return out

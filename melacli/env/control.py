@@ -7,8 +7,74 @@ one policy period.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 from scipy import signal
+
+from melacli import robot
+from melacli.env.config import ActionConfig
+
+
+@dataclass(frozen=True)
+class ActionMap:
+    """The affine map between actions a in [-1, 1]^12 and joint references q (rad).
+
+    ``q = low + (a + 1) / 2 * (high - low)``; ``low`` and ``high`` are (12,) in rad. Built from
+    an :class:`ActionConfig` by :meth:`from_config`; stored in every run folder and export as
+    ``action.low_rad`` / ``action.high_rad``.
+    """
+
+    low: np.ndarray
+    high: np.ndarray
+    mapping: str = "joint-range"
+
+    @classmethod
+    def from_config(cls, cfg: ActionConfig | dict[str, Any] | None) -> ActionMap:
+        """The map of ``cfg``; ``None`` is the default config."""
+        if not isinstance(cfg, ActionConfig):
+            cfg = ActionConfig.model_validate(cfg or {})
+        if cfg.mapping == "joint-range":
+            return cls(robot.ACTION_LOW.copy(), robot.ACTION_HIGH.copy(), "joint-range")
+        half = np.tile(np.asarray(cfg.box_rad, dtype=np.float64), len(robot.LEGS))
+        low = np.maximum(robot.STANCE - half, robot.ACTION_LOW)
+        high = np.minimum(robot.STANCE + half, robot.ACTION_HIGH)
+        return cls(low, high, "stance-box")
+
+    @classmethod
+    def from_bounds(cls, low: Any, high: Any, mapping: str = "custom") -> ActionMap:
+        """A map from stored (12,) bounds (a run folder's or an export's meta)."""
+        lo, hi = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+        if lo.shape != (12,) or hi.shape != (12,) or not np.all(hi > lo):
+            raise ValueError("action bounds must be two (12,) vectors with high > low")
+        return cls(lo, hi, mapping)
+
+    @property
+    def mid(self) -> np.ndarray:
+        """(12,) the reference of a = 0 (rad)."""
+        return (self.high + self.low) / 2
+
+    @property
+    def half(self) -> np.ndarray:
+        """(12,) rad per unit of action."""
+        return (self.high - self.low) / 2
+
+    def to_reference(self, action: np.ndarray) -> np.ndarray:
+        """(..., 12) actions (clipped to [-1, 1]) -> joint references (rad)."""
+        return self.low + (np.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (self.high - self.low)
+
+    def to_action(self, q: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`to_reference` (not clipped)."""
+        return 2.0 * (np.asarray(q) - self.low) / (self.high - self.low) - 1.0
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready description for run folders and exports."""
+        return {
+            "mapping": self.mapping,
+            "low_rad": self.low.tolist(),
+            "high_rad": self.high.tolist(),
+        }
 
 
 class ActionFilter:

@@ -49,7 +49,9 @@ class ReferenceGait:
     def __init__(self, cfg: GaitConfig) -> None:
         self.cfg = cfg
         self.period = cfg.period_s
-        self.step_length = cfg.forward_speed * cfg.period_s * 0.5  # m per stance
+        # m per stance: the feet sweep at stride_gain * forward_speed (slip and PD lag lose
+        # the rest; see GaitConfig.stride_gain)
+        self.step_length = cfg.stride_gain * cfg.forward_speed * cfg.period_s * 0.5
         x0, z0 = leg_fk(np.array(cfg.hip_pitch), np.array(cfg.knee))
         self.x0, self.z0 = float(x0), float(z0)
         self._pairs = [

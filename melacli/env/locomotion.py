@@ -19,7 +19,7 @@ from melacli.config import deep_merge
 from melacli.env import layout, poses
 from melacli.env import rewards as R
 from melacli.env.config import EnvConfig
-from melacli.env.control import ActionFilter, reference_rate
+from melacli.env.control import ActionFilter, ActionMap, reference_rate
 from melacli.env.gait import ReferenceGait
 from melacli.env.physics import Physics, quat_to_mat, rot_z, yaw_of
 from melacli.env.tasks import default_env_config_dict, get_task
@@ -49,8 +49,8 @@ class LocomotionEnv(gym.Env):
 
     Observation: float32 (25,) in the layout of :mod:`melacli.env.layout`, with the fields the task
     does not use set to 0. Action: float32 (12,) in [-1, 1], mapped to joint references by
-    :func:`melacli.robot.action_to_reference`. Reward: in [0, 1], the table S4 weighted sum of the
-    table S3 terms, each term in ``info["reward_terms"]``.
+    ``self.action_map`` (:class:`melacli.env.control.ActionMap` of ``env.action``). Reward: in
+    [0, 1], the table S4 weighted sum of the table S3 terms, each term in ``info["reward_terms"]``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
@@ -87,12 +87,14 @@ class LocomotionEnv(gym.Env):
         self._act_index: slice | np.ndarray = (
             slice(0, n_act) if np.array_equal(self._acts, np.arange(n_act)) else self._acts
         )
-        self._ref_mid = (robot.ACTION_HIGH + robot.ACTION_LOW) / 2
-        self._ref_half = (robot.ACTION_HIGH - robot.ACTION_LOW) / 2
+        self.action_map = ActionMap.from_config(self.cfg.action)
+        self._ref_mid = self.action_map.mid
+        self._ref_half = self.action_map.half
         self._rate_limit = float(self.cfg.speed_limit)
         self._filter_on = bool(self.cfg.filter_enabled)
         self._tilt_limit = float(np.deg2rad(self.cfg.max_tilt_deg))
         self._end_on_contact = bool(self.cfg.terminate_on_body_contact)
+        self._end_on_trunk_only = self.cfg.termination_contact == "trunk"
         self._end_on_tilt = bool(self.cfg.terminate_on_tilt)
         self.t = 0.0
         self.steps = 0
@@ -167,7 +169,7 @@ class LocomotionEnv(gym.Env):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        ref = self._ref_mid + a * self._ref_half  # = robot.action_to_reference(a)
+        ref = self._ref_mid + a * self._ref_half  # = self.action_map.to_reference(a)
         target = self.filter(ref) if self._filter_on else ref
         d = self.physics.data
         ia = self._act_index
@@ -180,10 +182,10 @@ class LocomotionEnv(gym.Env):
             info = {"diverged": True, "reward_terms": {}, "time": self.t}
             obs = np.zeros(layout.OBS_DIM, dtype=np.float32)
             return obs, 0.0, True, False, info
-        feet, body = self.physics.contacts()
+        feet, body, trunk = self.physics.contacts_with_trunk()
         inputs = self._reward_inputs(feet, body)
         reward, terms = R.compute(inputs, self.weights)
-        terminated = self._end_on_contact and body
+        terminated = self._end_on_contact and (trunk if self._end_on_trunk_only else body)
         if self._end_on_tilt and not terminated and self.physics.tilt() > self._tilt_limit:
             terminated = True
         info = {

@@ -85,8 +85,9 @@ class Physics:
         self.data = data if data is not None else mujoco.MjData(model)
         self.idx = RobotIndex.build(model)
         self._world_geom_mask = ~self.idx.robot_geom_mask
-        # per geom: -1 world, 0..3 foot index, 4 other robot geom
+        # per geom: -1 world, 0..3 foot index, 4 other robot geom, 5 a trunk geom
         code = np.where(self.idx.robot_geom_mask, 4, -1)
+        code[model.geom_bodyid == self.idx.trunk] = 5
         code[self.idx.foot_geoms] = np.arange(len(self.idx.foot_geoms))
         self._geom_code = code.tolist()
 
@@ -191,22 +192,29 @@ class Physics:
     # --- contacts ---------------------------------------------------------------------------
     def contacts(self) -> tuple[np.ndarray, bool]:
         """Foot contacts (4,) bool and whether any non-foot robot geom touches the world."""
+        feet, body, _ = self.contacts_with_trunk()
+        return feet, body
+
+    def contacts_with_trunk(self) -> tuple[np.ndarray, bool, bool]:
+        """Foot contacts (4,) bool, whether any non-foot robot geom touches the world, and
+        whether a trunk geom does."""
         feet = np.zeros(4, dtype=bool)
         ncon = self.data.ncon
         if ncon == 0:
-            return feet, False
+            return feet, False, False
         code = self._geom_code
-        body = False
+        body = trunk = False
         for g1, g2 in self.data.contact.geom[:ncon].tolist():
             c1, c2 = code[g1], code[g2]
             if (c1 < 0) == (c2 < 0):  # world-world or robot-robot
                 continue
             c = c1 if c1 >= 0 else c2
-            if c == 4:
+            if c >= 4:
                 body = True
+                trunk = trunk or c == 5
             else:
                 feet[c] = True
-        return feet, body
+        return feet, body, trunk
 
     def is_finite(self) -> bool:
         """False if the state has NaN/inf or exploded velocities (a diverged simulation)."""

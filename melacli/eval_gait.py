@@ -1,0 +1,123 @@
+"""Gait metrics and the footfall (gait) diagram of a locomotion episode (fig. S2B).
+
+All inputs are per policy step (25 Hz) rows of an evaluation trace:
+
+- **contact-phase correlation**: Pearson correlation of the feet's contact signals (1 in
+  contact, 0 in the air). A trot has the diagonal pairs (FL, HR) and (FR, HL) in phase
+  (``diagonal_corr`` near +1) and the two diagonals in anti-phase (``anti_corr``, the mean over
+  the four cross-diagonal pairs, near -1). A foot that never lifts has no defined correlation
+  (NaN).
+- **stride period** (s): the median time between successive touchdowns (an air-to-contact
+  edge) of the same foot, over all feet; the reference trot's period is 0.6 s.
+- **duty factor**: the share of rows each foot is in contact, averaged over the feet.
+- **heading drift** (deg): the wrapped change of yaw from the first to the last row.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FEET = ("FL", "FR", "HL", "HR")
+DIAGONALS = ((0, 3), (1, 2))
+"""Feet that move together in a trot: (FL, HR) and (FR, HL)."""
+CROSS = ((0, 1), (0, 2), (3, 1), (3, 2))
+"""Pairs of feet on different diagonals."""
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = a.astype(np.float64), b.astype(np.float64)
+    sa, sb = a.std(), b.std()
+    if sa < 1e-9 or sb < 1e-9:
+        return float("nan")
+    return float(np.mean((a - a.mean()) * (b - b.mean())) / (sa * sb))
+
+
+def contact_correlations(contact: np.ndarray) -> tuple[float, float]:
+    """(diagonal_corr, anti_corr) of a (T, 4) contact array (order FL FR HL HR)."""
+    c = np.asarray(contact, dtype=bool)
+    diag = [_corr(c[:, i], c[:, j]) for i, j in DIAGONALS]
+    cross = [_corr(c[:, i], c[:, j]) for i, j in CROSS]
+    return float(np.mean(diag)), float(np.mean(cross))
+
+
+def stride_period(contact: np.ndarray, dt: float) -> float:
+    """Median time (s) between touchdowns of the same foot; NaN without two touchdowns."""
+    c = np.asarray(contact, dtype=bool)
+    gaps: list[float] = []
+    for f in range(c.shape[1]):
+        down = np.flatnonzero(~c[:-1, f] & c[1:, f]) + 1
+        gaps += (np.diff(down) * dt).tolist()
+    return float(np.median(gaps)) if gaps else float("nan")
+
+
+def heading_drift_deg(yaw: np.ndarray) -> float:
+    """Wrapped yaw change (deg) from the first to the last row."""
+    if len(yaw) < 2:
+        return 0.0
+    d = float(yaw[-1] - yaw[0])
+    return math.degrees(math.atan2(math.sin(d), math.cos(d)))
+
+
+def gait_metrics(contact: np.ndarray, yaw: np.ndarray, dt: float) -> dict[str, float]:
+    """Every metric of the module docstring for one episode."""
+    c = np.asarray(contact, dtype=bool)
+    diag, anti = contact_correlations(c) if len(c) > 1 else (float("nan"), float("nan"))
+    return {
+        "diagonal_corr": diag,
+        "anti_corr": anti,
+        "stride_period_s": stride_period(c, dt) if len(c) > 1 else float("nan"),
+        "duty_factor": float(c.mean()) if c.size else float("nan"),
+        "heading_drift_deg": heading_drift_deg(np.asarray(yaw, dtype=np.float64)),
+    }
+
+
+def plot_footfall(
+    path: Path,
+    contact: np.ndarray,
+    time: np.ndarray,
+    title: str = "",
+    window_s: float | None = 4.0,
+    info: dict[str, Any] | None = None,
+) -> Path:
+    """Write a footfall diagram: one row per foot, a bar where it touches the ground.
+
+    ``contact`` (T, 4) bool, ``time`` (T,) s. ``window_s`` shows the last that many seconds
+    (None: all). Written atomically (a temporary file, then renamed).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    c = np.asarray(contact, dtype=bool)
+    t = np.asarray(time, dtype=np.float64)
+    if window_s is not None and len(t) and t[-1] - t[0] > window_s:
+        keep = t >= t[-1] - window_s
+        c, t = c[keep], t[keep]
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.04
+    fig, ax = plt.subplots(figsize=(8, 2.4))
+    for row in range(len(FEET)):
+        on = c[:, row]
+        starts = np.flatnonzero(on & ~np.r_[False, on[:-1]])
+        ends = np.flatnonzero(on & ~np.r_[on[1:], False])
+        spans = [(t[s] - dt / 2, t[e] - t[s] + dt) for s, e in zip(starts, ends)]
+        ax.broken_barh(spans, (len(FEET) - 1 - row - 0.35, 0.7), facecolors="0.15")
+    ax.set_yticks(range(len(FEET)))
+    ax.set_yticklabels(FEET[::-1])
+    ax.set_xlabel("time (s)")
+    if len(t):
+        ax.set_xlim(t[0] - dt, t[-1] + dt)
+    if info:
+        title = f"{title}  " + "  ".join(f"{k} {v}" for k, v in info.items())
+    ax.set_title(title.strip(), fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return path

@@ -1,0 +1,103 @@
+"""Reference initialisation of a trotting expert: fit the actor to the reference gait first.
+
+The paper's trotting expert imitates a reference trot through two reward terms (joint and
+contact references, table S3). With SAC starting from a random actor, those terms are close to
+zero for every action it tries (exp(-29.88 * sum of 12 squared errors) vanishes beyond ~0.2 rad
+per joint), so the actor gets no signal towards the gait. Here the actor's deterministic
+action ``tanh(mean(s))`` is first fitted by least squares to the reference gait's action
+``ActionMap.to_action(q_ref(phase + lead))`` on states visited by replaying that gait with
+noise (so nearby states are covered too, as in DART); SAC then improves the fitted policy.
+
+``ImitationConfig.samples = 0`` (the ``paper`` preset) switches this off.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+from pydantic import Field
+
+from melacli.config import StrictModel
+from melacli.env.config import EnvConfig
+
+
+class ImitationConfig(StrictModel):
+    """Supervised fit of a trotting actor to the reference gait before SAC (0 samples: off)."""
+
+    samples: int = Field(0, ge=0, le=2_000_000, description="states collected (0: off)")
+    updates: int = Field(3000, ge=1, le=1_000_000, description="gradient steps of the fit")
+    batch_size: int = Field(256, ge=1, le=65536, description="states per gradient step")
+    lr: float = Field(1e-3, gt=0, le=1.0, description="Adam learning rate of the fit")
+    noise: float = Field(
+        0.1, ge=0, le=2.0, description="pre-tanh action noise while collecting (covers states)"
+    )
+    lead_s: float = Field(
+        0.08,
+        ge=0,
+        le=0.5,
+        description="the reference is commanded this far ahead of the phase (s); 0.08 s makes "
+        "the filtered, PD-tracked joints follow it best",
+    )
+
+
+def collect(env_cfg: EnvConfig, cfg: ImitationConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Replay the reference gait with noise; returns (observations (N, 25) float32 as the task
+    masks them, target actions (N, 12) in (-1, 1))."""
+    from melacli.env.locomotion import LocomotionEnv
+
+    env = LocomotionEnv(env_cfg.task, env_cfg)
+    rng = np.random.default_rng(seed)
+    amap, gait = env.action_map, env.gait
+    obs_list: list[np.ndarray] = []
+    act_list: list[np.ndarray] = []
+    obs, _ = env.reset(seed=seed)
+    episode = 0
+    while len(obs_list) < cfg.samples:
+        target = np.clip(
+            amap.to_action(gait.joint_reference(env.phase + cfg.lead_s / gait.period)),
+            -0.995,
+            0.995,
+        )
+        obs_list.append(obs)
+        act_list.append(target)
+        noisy = np.tanh(np.arctanh(target) + cfg.noise * rng.standard_normal(12))
+        obs, _, term, trunc, _ = env.step(noisy.astype(np.float32))
+        if term or trunc:
+            episode += 1
+            obs, _ = env.reset(seed=seed + episode)
+    env.close()
+    return np.asarray(obs_list, np.float32), np.asarray(act_list, np.float32)
+
+
+def fit_actor(
+    actor: torch.nn.Module, cfg: ImitationConfig, env_cfg: EnvConfig, seed: int
+) -> dict[str, Any]:
+    """Fit ``actor``'s deterministic action to the reference gait in place; returns figures
+    (``imitation/loss_start``, ``imitation/loss_end``: mean squared action error, and
+    ``imitation/samples``). Deterministic in ``seed``."""
+    obs, target = collect(env_cfg, cfg, seed)
+    gen = torch.Generator().manual_seed(seed)
+    x, y = torch.from_numpy(obs), torch.from_numpy(target)
+    params = [p for p in actor.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+
+    def loss_of(idx: torch.Tensor) -> torch.Tensor:
+        mean, _, _ = actor(x[idx])
+        return torch.mean((torch.tanh(mean) - y[idx]) ** 2)
+
+    with torch.no_grad():
+        start = float(loss_of(torch.arange(len(x))))
+    for _ in range(cfg.updates):
+        idx = torch.randint(0, len(x), (cfg.batch_size,), generator=gen)
+        loss = loss_of(idx)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        end = float(loss_of(torch.arange(len(x))))
+    if not math.isfinite(end):
+        raise RuntimeError("imitation: the fit diverged (non-finite loss)")
+    return {"imitation/samples": len(x), "imitation/loss_start": start, "imitation/loss_end": end}
