@@ -26,7 +26,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from melacli.metrics import read_metrics
+from melacli.train.metrics import read_metrics
 
 
 def _columns(run: Path) -> dict[str, list[float]]:

@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from melacli import __version__, robot
-from melacli.env import layout
+from melacli import __version__
+from melacli.env import layout, robot
 from melacli.errors import MelaError
 
 POLICY_FORMAT = "mela-policy"

@@ -12,7 +12,7 @@ ensure_headless_gl()  # before mujoco is imported: off-screen rendering in tests
 import mujoco  # noqa: E402
 import pytest  # noqa: E402
 
-from melacli import robot  # noqa: E402
+from melacli.env import robot  # noqa: E402
 from melacli.env.locomotion import LocomotionEnv  # noqa: E402
 
 

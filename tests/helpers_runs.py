@@ -6,7 +6,7 @@ from pathlib import Path
 
 from melacli.checkpoint import atomic_write_json, make_meta, save_policy
 from melacli.nets import build_actor
-from melacli.runconfig import load_run_config
+from melacli.train.runconfig import load_run_config
 
 TINY_NETS = ["sac.actor_hidden=[16,16]", "sac.gate_hidden=[8,8]"]
 

@@ -41,7 +41,7 @@ TINY = [
 
 def tiny_cfg(stage: str, *extra: str) -> Any:
     """A validated tiny config of ``stage`` (fall-recovery | trotting | cotrain)."""
-    from melacli.runconfig import load_run_config
+    from melacli.train.runconfig import load_run_config
 
     return load_run_config(stage, "paper", [*TINY, *extra])
 
@@ -50,7 +50,7 @@ def train_tiny(
     stage: str, out: Path, *extra: str, report: Callable[[dict[str, Any]], None] | None = None
 ) -> Any:
     """Pretrain a tiny ``stage`` expert into the new folder ``out``; returns the TrainResult."""
-    from melacli.pretrain import pretrain
+    from melacli.train.stages import pretrain
 
     return pretrain(stage, tiny_cfg(stage, *extra), out.parent, out, report=report)
 
@@ -80,7 +80,7 @@ def _root() -> Path:
 def _shared(stage: str, extra: tuple[str, ...]) -> tuple[Path, Any]:
     key = "|".join((stage, *extra))
     if key not in _RUNS:
-        import melacli.pretrain as runner
+        import melacli.train.stages as runner
 
         made: list[Any] = []
 
@@ -111,7 +111,8 @@ def shared_run(stage: str, *extra: str) -> Path:
 
 
 def shared_trainer(stage: str, *extra: str) -> Any:
-    """The (finished) :class:`~melacli.trainer.Trainer` that made ``shared_run(stage, *extra)``."""
+    """The (finished) :class:`~melacli.train.trainer.Trainer` that made
+    ``shared_run(stage, *extra)``."""
     return _shared(stage, extra)[1]
 
 

@@ -226,7 +226,7 @@ def test_traces_from_an_eval_file(runs: dict[str, Path], mela_traces: Traces, tm
 
 
 def test_traces_in_the_mela_eval_layout(runs: dict[str, Path], tmp_path: Path) -> None:
-    """/<scenario>/episode_NNNN with state datasets and no obs (melacli.evaluate)."""
+    """/<scenario>/episode_NNNN with state datasets and no obs (melacli.eval.runner)."""
     n = 40
     rng = np.random.default_rng(0)
     gate = rng.dirichlet(np.ones(4), n)
@@ -267,7 +267,7 @@ def test_h5_writer_enforces_the_schema_and_is_atomic(tmp_path: Path) -> None:
 def test_cli_export_and_analyze(runs: dict[str, Path], tmp_path: Path) -> None:
     import typer
 
-    from melacli.cli_analysis import register
+    from melacli.cli.analysis import register
 
     app = typer.Typer()
     register(app)

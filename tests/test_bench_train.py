@@ -149,7 +149,7 @@ def test_cli_bench_memory(tmp_path: Any) -> None:
     import typer
     from typer.testing import CliRunner
 
-    from melacli.cli_bench import register
+    from melacli.cli.bench import register
 
     app = typer.Typer()
     bench = typer.Typer()

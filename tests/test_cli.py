@@ -16,9 +16,9 @@ from helpers_train import TINY, copy_run, shared_run
 from typer.testing import CliRunner
 
 from melacli import __version__
-from melacli.cli import app
+from melacli.cli.app import app
 from melacli.config import list_presets, preset_description
-from melacli.runconfig import load_run_config
+from melacli.train.runconfig import load_run_config
 
 runner = CliRunner()
 
@@ -26,7 +26,7 @@ runner = CliRunner()
 @pytest.fixture(autouse=True)
 def _wide_console(monkeypatch: pytest.MonkeyPatch):
     """Rich uses 80 columns off a terminal and ellipsizes table cells; give it room."""
-    from melacli import console as con
+    from melacli.cli import console as con
 
     monkeypatch.setattr(con.console, "_width", 240)
     monkeypatch.setattr(con.err_console, "_width", 240)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from melacli import robot
+from melacli.env import robot
 from melacli.env.control import ActionFilter, reference_rate
 
 FS = 25.0  # policy rate (Hz)

@@ -12,8 +12,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import melacli.env  # noqa: F401  (registers the env ids)
-from melacli import robot
-from melacli.env import layout, poses
+from melacli.env import layout, poses, robot
 from melacli.env.gait import phase_vector
 from melacli.env.physics import rot_z
 from melacli.env.tasks import TABLE_S4, TASKS

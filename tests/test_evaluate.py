@@ -13,10 +13,10 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from melacli import eval_metrics as em
 from melacli.errors import MelaError
-from melacli.evaluate import SCHEMA_VERSION, evaluate, load_any_policy, run_episode
-from melacli.scenarios import get_scenario
+from melacli.eval import metrics as em
+from melacli.eval.runner import SCHEMA_VERSION, evaluate, load_any_policy, run_episode
+from melacli.eval.scenarios import get_scenario
 
 DT = 0.04
 
@@ -243,7 +243,7 @@ def test_policy_errors_are_clear(tmp_path) -> None:
 def test_video_shows_the_gate_beside_the_robot(tmp_path) -> None:
     import imageio.v3 as iio
 
-    from melacli.eval_video import render_video
+    from melacli.eval.video import render_video
 
     pol = load_any_policy(_tiny_policy(tmp_path, "mela"))
     s = get_scenario("flat")
@@ -255,7 +255,7 @@ def test_video_shows_the_gate_beside_the_robot(tmp_path) -> None:
 
 # --- the CLI --------------------------------------------------------------------------------
 def _app() -> typer.Typer:
-    from melacli import cli_eval
+    from melacli.cli import eval as cli_eval
 
     app = typer.Typer()
 

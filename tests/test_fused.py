@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from melacli.nets import MLP, TwinQ, build_actor, fused
-from melacli.sac import SAC, SACConfig
+from melacli.train.sac import SAC, SACConfig
 
 pytestmark = pytest.mark.skipif(not fused._AVAILABLE, reason="oneDNN not available")
 

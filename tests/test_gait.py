@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from melacli import robot
+from melacli.env import robot
 from melacli.env.config import GaitConfig
 from melacli.env.gait import PAIR_OFFSET, ReferenceGait, leg_fk, leg_ik, phase_vector
 

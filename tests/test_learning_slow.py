@@ -14,10 +14,10 @@ import torch
 
 from melacli.checkpoint import load_policy
 from melacli.env.locomotion import LocomotionEnv
-from melacli.episodes import run_episode
+from melacli.eval.episodes import run_episode
 from melacli.nets import build_actor
-from melacli.pretrain import pretrain
-from melacli.runconfig import load_run_config
+from melacli.train.runconfig import load_run_config
+from melacli.train.stages import pretrain
 
 HARD_POSES = ("supine", "left-side", "right-side")
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from melacli.replay import ReplayBuffer
+from melacli.train.replay import ReplayBuffer
 
 
 def _fill(buf: ReplayBuffer, start: int, k: int) -> None:

@@ -6,8 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from melacli import robot
-from melacli.env import poses
+from melacli.env import poses, robot
 from melacli.env.keyframes import keyframe_states
 from melacli.env.physics import Physics
 

@@ -11,8 +11,8 @@ import torch
 
 from melacli.errors import MelaError
 from melacli.nets import build_actor
-from melacli.replay import ReplayBuffer
-from melacli.sac import (
+from melacli.train.replay import ReplayBuffer
+from melacli.train.sac import (
     SAC,
     SACConfig,
     make_actor,
@@ -261,7 +261,7 @@ def test_cuda_without_cuda_is_a_mela_error() -> None:
 
 
 def test_alpha_gradient_written_out_equals_autograd() -> None:
-    from melacli.sac import alpha_loss, alpha_loss_grad
+    from melacli.train.sac import alpha_loss, alpha_loss_grad
 
     g = torch.Generator().manual_seed(0)
     log_prob = torch.randn(257, generator=g) * 3
@@ -275,7 +275,7 @@ def test_alpha_gradient_written_out_equals_autograd() -> None:
 
 @pytest.mark.parametrize("fused", [True, False])
 def test_adam_step_equals_optimizer_step_bitwise(fused: bool) -> None:
-    from melacli.sac import adam_step
+    from melacli.train.sac import adam_step
 
     def make() -> tuple[list[torch.Tensor], torch.optim.Adam]:
         g = torch.Generator().manual_seed(0)

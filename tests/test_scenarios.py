@@ -10,12 +10,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from melacli import robot
-from melacli.baseline import BaselineController
+from melacli.env import robot
 from melacli.env.locomotion import LocomotionEnv
 from melacli.errors import MelaError
-from melacli.evaluate import run_episode
-from melacli.scenarios import (
+from melacli.eval.baseline import BaselineController
+from melacli.eval.runner import run_episode
+from melacli.eval.scenarios import (
     BOX_BODY,
     SCENARIOS,
     get_scenario,

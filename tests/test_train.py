@@ -25,13 +25,13 @@ from helpers_train import (
     train_tiny,
 )
 
-from melacli import __version__, robot
+from melacli import __version__
 from melacli.checkpoint import load_checkpoint, load_policy, make_meta, save_policy
-from melacli.env import layout
+from melacli.env import layout, robot
 from melacli.errors import MelaError
 from melacli.nets import build_actor
-from melacli.pretrain import cotrain, cotrain_actor, resume
-from melacli.trainer import SAC_METRICS
+from melacli.train.stages import cotrain, cotrain_actor, resume
+from melacli.train.trainer import SAC_METRICS
 
 LOSS_COLUMNS = list(SAC_METRICS)
 EVAL_COLUMNS = ["eval/return", "eval/step_reward", "eval/success", "eval/length", "eval/stand_time"]

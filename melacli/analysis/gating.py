@@ -18,11 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from melacli import robot
 from melacli.analysis import pyplot
 from melacli.analysis import skills as S
 from melacli.analysis.h5 import write_h5
 from melacli.analysis.rollout import PolicyOutputs, Traces
+from melacli.env import robot
 
 SCHEMA: dict[str, str] = {
     "skills/names": "(8,) str motor skills i-viii (Fig. 4A rows)",

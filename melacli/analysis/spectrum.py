@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
-from melacli import robot
 from melacli.analysis import pyplot
 from melacli.analysis.h5 import write_h5
 from melacli.analysis.rollout import Traces
+from melacli.env import robot
 
 SIGNALS = ("action", "reference", "joint_pos")
 MIN_EPISODE_STEPS = 16

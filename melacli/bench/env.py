@@ -30,8 +30,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from melacli import robot
 from melacli.env import rewards as R
+from melacli.env import robot
 from melacli.env.control import reference_rate
 from melacli.env.locomotion import LocomotionEnv
 from melacli.env.vector import VectorEnv

@@ -2,7 +2,7 @@
 eight MELA experts.
 
 Each case runs in a fresh Python subprocess (see :func:`melacli.bench.train.run_isolated`):
-it builds the :class:`~melacli.trainer.Trainer` of the preset, fills the replay to ``fill``
+it builds the :class:`~melacli.train.trainer.Trainer` of the preset, fills the replay to ``fill``
 transitions at once with random data of the right shapes (``add_batch`` in chunks: every page
 of the buffer becomes resident, as after ``fill`` real samples), then runs the real loop for
 ``steps`` more samples (acting, env steps, SAC updates at the preset's rate, metrics rows) with
@@ -68,8 +68,8 @@ def _random_expert(cotrain_cfg: Any, stage: str, path: Path, seed: int) -> None:
     """Save a randomly initialised stage-1 expert of ``stage`` (with the stage-2 config's
     expert sizes) as a policy file."""
     from melacli.checkpoint import make_meta, save_policy
-    from melacli.pretrain import expert_actor
-    from melacli.runconfig import load_run_config
+    from melacli.train.runconfig import load_run_config
+    from melacli.train.stages import expert_actor
 
     actor = expert_actor(cotrain_cfg, seed)
     config = load_run_config(stage, "paper").model_dump(mode="json")
@@ -92,9 +92,9 @@ def memory_run(
     every run does) and writes a metrics row every half of that, so the first row's peak is
     that of acting and updating alone."""
     from melacli.env.procvec import ProcVectorEnv
-    from melacli.pretrain import cotrain_actor, expert_actor
-    from melacli.runconfig import load_run_config
-    from melacli.trainer import Trainer, peak_rss_mb
+    from melacli.train.runconfig import load_run_config
+    from melacli.train.stages import cotrain_actor, expert_actor
+    from melacli.train.trainer import Trainer, peak_rss_mb
 
     stage = "cotrain" if kind == "cotrain" else "fall-recovery"
     total = fill + steps

@@ -5,8 +5,8 @@ the preset's env settings) with the same network sizes for the same number of sa
 a fresh Python subprocess, so imports, allocator state and peak resident memory are its own.
 Rows (see :func:`bench_train`):
 
-- ``mela (<preset>)``: :class:`melacli.trainer.Trainer` exactly as ``mela pretrain`` runs it with
-  the preset (default ``fast``: bf16 autocast, batch 256, one update per 10 samples, 10 envs
+- ``mela (<preset>)``: :class:`melacli.train.trainer.Trainer` exactly as ``mela pretrain`` runs
+  it with the preset (default ``fast``: bf16 autocast, batch 256, one update per 10 samples, 10 envs
   in one worker process, updates overlapping env stepping in a learner thread);
 - ``mela (plain)``: the same loop with the paper's plain settings: fp32, batch 128, one update
   per sample, one env, no overlap;
@@ -77,7 +77,7 @@ def _child_main() -> None:
         job = json.loads(sys.stdin.read())
         func = getattr(importlib.import_module(job["module"]), job["fn"])
         result = func(progress=lambda msg: send("progress", msg), **job["kwargs"])
-        from melacli.trainer import peak_rss_mb
+        from melacli.train.trainer import peak_rss_mb
 
         result["peak_rss_mb"] = peak_rss_mb()
         send("result", result)
@@ -165,7 +165,7 @@ def resolve_config(
     stage: str, preset: str | None, overrides: list[str], samples: int, warmup: int
 ) -> Any:
     """The validated PretrainConfig of a bench run (preset <- overrides <- bench settings)."""
-    from melacli.runconfig import PretrainConfig, load_run_config
+    from melacli.train.runconfig import PretrainConfig, load_run_config
 
     if stage == "cotrain":
         raise MelaError("stage: bench train times stage 1 (fall-recovery or trotting)")
@@ -183,8 +183,8 @@ def mela_run(
     progress: Progress | None = None,
 ) -> dict[str, Any]:
     """One ``pretrain`` run (in this process) -> timing figures; see :func:`bench_train`."""
-    import melacli.trainer as trainer_mod
-    from melacli.pretrain import pretrain
+    import melacli.train.trainer as trainer_mod
+    from melacli.train.stages import pretrain
 
     cfg = resolve_config(stage, preset, overrides, samples, warmup)
     # the loop ends with one evaluation (before its last metrics row): time it to exclude it

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from melacli import robot
+from melacli.env import robot
 from melacli.env.config import GaitConfig
 
 PAIR_OFFSET = np.array([0.0, 0.5, 0.5, 0.0])

@@ -14,8 +14,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from melacli import robot
-from melacli.env import poses
+from melacli.env import poses, robot
 from melacli.env.physics import Physics
 
 DECIMALS = 6

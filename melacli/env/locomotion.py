@@ -14,9 +14,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from melacli import robot
 from melacli.config import deep_merge
-from melacli.env import layout, poses
+from melacli.env import layout, poses, robot
 from melacli.env import rewards as R
 from melacli.env.config import EnvConfig
 from melacli.env.control import ActionFilter, reference_rate

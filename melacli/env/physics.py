@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from melacli import robot
+from melacli.env import robot
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ def load_actions(source: str, steps: int) -> np.ndarray | None:
 
 def scripted_action(env: Any, script: str, rng: np.random.Generator) -> np.ndarray:
     """The action of ``script`` for the env's current state."""
-    from melacli import robot
+    from melacli.env import robot
     from melacli.env.poses import NOMINAL
 
     if script == "stand":

@@ -9,7 +9,7 @@ Conventions:
 
 - Every episode starts at the origin facing +x (yaw 0), so "ahead" is +x and "left" is +y.
 - Terminations are off: the evaluation keeps running after a fall to see whether the policy
-  recovers; falls are counted from the trace (``melacli.eval_metrics``).
+  recovers; falls are counted from the trace (``melacli.eval.metrics``).
 - The target: target-following scenarios move ``env.goal`` along the scenario's path; in the
   trotting scenarios the goal is a carrot ``lead_m`` ahead of the trunk on the line y = 0 (used
   by MELA/MoE policies, which observe a goal; trotting experts do not see it). The hook runs
@@ -34,11 +34,11 @@ import mujoco
 import numpy as np
 from pydantic import Field, ValidationError, field_validator
 
-from melacli import eval_metrics as em
-from melacli import robot
 from melacli.config import StrictModel, apply_overrides
+from melacli.env import robot
 from melacli.env.poses import FALL_POSES, POSES, rpy_to_quat
 from melacli.errors import MelaError
+from melacli.eval import metrics as em
 
 POSE_CHOICES = ("gait", *POSES)
 TRUNK_GEOM = "trunk_geom"
@@ -248,7 +248,7 @@ class DisturbanceScenario(LocomotionScenario):
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """After the disturbance, posture is restored within max_restore_s (3 s) and trotting
-        resumes within max_resume_s (3 s) of that (see melacli.eval_metrics), and the robot ends
+        resumes within max_resume_s (3 s) of that (see melacli.eval.metrics), and the robot ends
         upright (last second); a fall in between is allowed if recovered."""
         assert isinstance(p, LocomotionParams)
         t_d = self.disturbance_time(tr, p)

@@ -8,8 +8,8 @@ from typing import Annotated, Any
 
 import typer
 
-from melacli.cli_support import SetOpt, user_errors
-from melacli.console import console, table
+from melacli.cli.console import console, table
+from melacli.cli.support import SetOpt, user_errors
 
 
 def _save_bench(out: Path | None, name: str, rows: list[dict[str, Any]]) -> None:

@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from melacli import robot
+from melacli.env import robot
 from melacli.env.poses import NOMINAL
-from melacli.eval_metrics import is_upright
+from melacli.eval.metrics import is_upright
 
 
 def legs(hipx: float, hipy: float, knee: float, splay: bool = False) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The ``mela eval`` command: parse, call :func:`melacli.evaluate.evaluate`, print the tables.
+"""The ``mela eval`` command: parse, call :func:`melacli.eval.runner.evaluate`, print the tables.
 
 Registered by ``melacli.cli`` with ``cli_eval.register(app)``.
 """
@@ -10,8 +10,8 @@ from typing import Annotated, Any
 
 import typer
 
-from melacli.cli_support import user_errors
-from melacli.console import console, table
+from melacli.cli.console import console, table
+from melacli.cli.support import user_errors
 
 ROWS: tuple[tuple[str, str], ...] = (
     ("falls", "falls (count)"),
@@ -99,7 +99,7 @@ def register(app: typer.Typer) -> None:
         ensure_headless_gl()
         from rich.progress import Progress
 
-        from melacli.evaluate import evaluate
+        from melacli.eval.runner import evaluate
 
         with Progress(console=console, transient=True) as prog:
             task = prog.add_task("episodes", total=None)

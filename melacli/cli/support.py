@@ -8,7 +8,7 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
-from melacli.console import error
+from melacli.cli.console import error
 from melacli.errors import MelaError
 
 F = TypeVar("F", bound=Callable[..., Any])

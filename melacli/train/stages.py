@@ -1,5 +1,5 @@
 """Stage 1 (``mela pretrain``) and stage 2 (``mela cotrain``) runners: build the actor, the run
-folder and the :class:`~melacli.trainer.Trainer`."""
+folder and the :class:`~melacli.train.trainer.Trainer`."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from typing import Any
 from melacli.checkpoint import load_checkpoint, load_policy, new_run_dir, read_json
 from melacli.errors import MelaError
 from melacli.nets import build_actor
-from melacli.runconfig import CotrainConfig, PretrainConfig
-from melacli.trainer import Reporter, Trainer, TrainResult
+from melacli.train.runconfig import CotrainConfig, PretrainConfig
+from melacli.train.trainer import Reporter, Trainer, TrainResult
 
 
 def expert_actor(cfg: PretrainConfig | CotrainConfig, seed: int) -> Any:

@@ -6,7 +6,7 @@ depend on ``--workers`` (each episode is computed alone, in any process). With `
 the episodes run in a ``ProcessPoolExecutor`` (spawned processes, torch at one thread).
 
 Policies (:func:`load_any_policy`): a run folder or ``policy.pt`` (``melacli.checkpoint``), the
-string ``baseline`` (``melacli.baseline``), or an exported ``.onnx`` / ``.npz`` file through
+string ``baseline`` (``melacli.eval.baseline``), or an exported ``.onnx`` / ``.npz`` file through
 ``melacli.export.load_exported`` (see :class:`ExportedPolicy` for the contract). The env gives
 the full 25-entry observation; each policy zeroes the fields its training task did not observe.
 
@@ -30,7 +30,7 @@ traces.h5 layout (schema version 1)::
         time, base_pos, base_quat, base_lin_vel, base_ang_vel, rpy, tilt, ground, height,
         forward_speed, yaw_rate, joint_pos, joint_vel, action, reference, torque,
         foot_contact, body_contact, trunk_contact, reward, goal   (T rows, one per 40 ms step;
-        each dataset's attrs: shape, meaning with units; see melacli.eval_metrics.TRACE_FIELDS)
+        each dataset's attrs: shape, meaning with units; see melacli.eval.metrics.TRACE_FIELDS)
         gate                 (T, N) expert weights, MELA and MoE policies only
         reward_terms/<term>  (T,) each table S3 term of the task's reward
 """
@@ -52,10 +52,10 @@ import mujoco
 import numpy as np
 
 from melacli import __version__
-from melacli import eval_metrics as em
 from melacli.env import layout
 from melacli.errors import MelaError
-from melacli.scenarios import SCENARIOS, TRUNK_GEOM, Scenario, ScenarioParams, select
+from melacli.eval import metrics as em
+from melacli.eval.scenarios import SCENARIOS, TRUNK_GEOM, Scenario, ScenarioParams, select
 
 SCHEMA_VERSION = 1
 TRACES_FORMAT = "mela-eval-traces"
@@ -152,7 +152,7 @@ POLICY_HELP = "a run folder, a policy.pt, an exported .onnx/.npz/.jit.pt file, o
 def load_any_policy(spec: str | Path) -> PolicyFn:
     """``baseline`` | run folder | ``.pt`` file | ``.onnx``/``.npz`` export -> a policy."""
     if str(spec) == "baseline":
-        from melacli.baseline import BaselineController
+        from melacli.eval.baseline import BaselineController
 
         return BaselineController()
     p = Path(spec)
@@ -585,7 +585,7 @@ def evaluate(
     }
     videos: list[Path] = []
     if video:
-        from melacli.eval_video import render_video
+        from melacli.eval.video import render_video
 
         for s, p in chosen:
             videos.append(render_video(out / f"{s.name}.mp4", s, p, pol, seed))

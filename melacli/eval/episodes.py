@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from melacli.env.locomotion import LocomotionEnv
-from melacli.eval_metrics import is_upright
+from melacli.eval.metrics import is_upright
 
 Policy = Callable[[np.ndarray], np.ndarray]
 """Maps an observation (25,) to an action (12,) in [-1, 1]."""
@@ -38,7 +38,7 @@ class EpisodeResult:
 
 
 def upright(tilt: np.ndarray, height: np.ndarray, target: float) -> np.ndarray:
-    """Per-step bool: :func:`melacli.eval_metrics.is_upright` (tilt < 30 deg, height >= 80 %)."""
+    """Per-step bool: :func:`melacli.eval.metrics.is_upright` (tilt < 30 deg, height >= 80 %)."""
     return is_upright(tilt, height, target)
 
 

@@ -13,7 +13,7 @@ from pydantic import Field
 from melacli.config import StrictModel, build_config
 from melacli.env.config import EnvConfig
 from melacli.env.tasks import default_env_config_dict
-from melacli.sac import SACConfig
+from melacli.train.sac import SACConfig
 
 STAGES = ("fall-recovery", "trotting", "cotrain")
 

@@ -31,11 +31,11 @@ from melacli.checkpoint import (
 from melacli.env.locomotion import LocomotionEnv
 from melacli.env.procvec import ProcVectorEnv
 from melacli.env.vector import VectorEnv
-from melacli.episodes import eval_options, run_episode
-from melacli.metrics import MetricsWriter, plot_learning_curve
-from melacli.replay import ReplayBuffer
-from melacli.runconfig import CotrainConfig, PretrainConfig
-from melacli.sac import SAC
+from melacli.eval.episodes import eval_options, run_episode
+from melacli.train.metrics import MetricsWriter, plot_learning_curve
+from melacli.train.replay import ReplayBuffer
+from melacli.train.runconfig import CotrainConfig, PretrainConfig
+from melacli.train.sac import SAC
 
 Reporter = Callable[[dict[str, Any]], None]
 UpdateJob = Future[list[dict[str, float]]] | list[dict[str, float]]

@@ -13,8 +13,8 @@ from typing import Annotated, Any, TypeVar
 import typer
 
 from melacli import __version__
-from melacli.cli_support import SetOpt, user_errors
-from melacli.console import console, table
+from melacli.cli.console import console, table
+from melacli.cli.support import SetOpt, user_errors
 from melacli.errors import MelaError
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -75,7 +75,7 @@ def presets_show(
 ) -> None:
     """Show a preset's resolved values (defaults filled in) with their descriptions."""
     from melacli.config import describe_model, resolve_preset
-    from melacli.runconfig import STAGES, load_run_config
+    from melacli.train.runconfig import STAGES, load_run_config
 
     if stage is None:
         if "/" in name and not name.endswith(".toml"):
@@ -97,8 +97,7 @@ def presets_show(
 @user_errors
 def env_list() -> None:
     """The tasks with their gymnasium ids, observation and action layouts."""
-    from melacli import robot
-    from melacli.env import layout
+    from melacli.env import layout, robot
     from melacli.env.tasks import TABLE_S4, TASKS
 
     rows = []
@@ -142,7 +141,7 @@ def env_watch(
 
     ensure_headless_gl()
     from melacli.env.tasks import get_task
-    from melacli.watch import rollout
+    from melacli.env.watch import rollout
 
     get_task(task)
     env_over = apply_overrides({}, set_ or [])
@@ -252,7 +251,7 @@ OutOpt = Annotated[
 
 def _train_report() -> tuple[Callable[[dict[str, Any]], None], Callable[[], None]]:
     """A progress callback (rich live panel on a terminal, plain lines otherwise) and a closer."""
-    from melacli.progress import TrainProgress
+    from melacli.cli.progress import TrainProgress
 
     prog = TrainProgress(console)
     return prog.update, prog.close
@@ -290,14 +289,14 @@ def pretrain(
     """Stage 1: train a fall-recovery or trotting expert with SAC."""
     if stage not in ("fall-recovery", "trotting"):
         raise MelaError(f"stage: '{stage}' unknown; choose fall-recovery or trotting")
-    from melacli import pretrain as runner
+    from melacli.train import stages as runner
 
     update, close = _train_report()
     try:
         if resume is not None:
             res = runner.resume(resume, device, update, expect_stage=stage)
         else:
-            from melacli.runconfig import load_run_config
+            from melacli.train.runconfig import load_run_config
 
             cfg = load_run_config(stage, preset, set_ or [])
             res = runner.pretrain(stage, cfg, runs, out, device, update)  # type: ignore[arg-type]
@@ -325,7 +324,7 @@ def cotrain(
     device: DeviceOpt = None,
 ) -> None:
     """Stage 2: co-train N experts (half from each stage-1 expert) with the gating network."""
-    from melacli import pretrain as runner
+    from melacli.train import stages as runner
 
     update, close = _train_report()
     try:
@@ -334,7 +333,7 @@ def cotrain(
         else:
             if fall_recovery is None or trotting is None:
                 raise MelaError("--fall-recovery and --trotting: both stage-1 runs are needed")
-            from melacli.runconfig import load_run_config
+            from melacli.train.runconfig import load_run_config
 
             extra = list(set_ or [])
             if architecture is not None:
@@ -350,7 +349,9 @@ def cotrain(
 
 def _register_plugins() -> None:
     """Commands defined in their own modules (export, analyze, eval)."""
-    from melacli import cli_analysis, cli_bench, cli_eval
+    from melacli.cli import analysis as cli_analysis
+    from melacli.cli import bench as cli_bench
+    from melacli.cli import eval as cli_eval
 
     cli_eval.register(app)
     cli_analysis.register(app)

@@ -3,7 +3,7 @@
 Reads top to bottom: the config, the tanh-Gaussian policy's sample and log-prob, the three losses
 (:func:`critic_loss`, :func:`actor_loss` with :func:`smoothing_loss`, :func:`alpha_loss`), then
 :class:`SAC`, which owns the twin critics, their targets, the optimisers and the temperature, and
-performs one :meth:`SAC.update` on a batch from :class:`melacli.replay.ReplayBuffer`.
+performs one :meth:`SAC.update` on a batch from :class:`melacli.train.replay.ReplayBuffer`.
 
 Batches are dicts of tensors: ``obs`` (B, obs_dim), ``action`` (B, act_dim) in [-1, 1],
 ``reward`` (B,), ``next_obs`` (B, obs_dim), ``done`` (B,) = 1.0 only on a *true* termination
@@ -26,10 +26,10 @@ from pydantic import Field, model_validator
 
 from melacli.config import StrictModel
 from melacli.env import layout
+from melacli.env.robot import ACTION_HIGH, ACTION_LOW
 from melacli.errors import MelaError
 from melacli.nets import Actor, TwinQ, build_actor
 from melacli.nets.critic import stack_legacy_critic_opt_state
-from melacli.robot import ACTION_HIGH, ACTION_LOW
 
 
 class SACConfig(StrictModel):

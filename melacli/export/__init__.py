@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from melacli import __version__, robot
+from melacli import __version__
 from melacli.checkpoint import (
     atomic_write_json,
     describe_interface,
@@ -46,6 +46,7 @@ from melacli.checkpoint import (
     read_json,
     resolve_policy_file,
 )
+from melacli.env import robot
 from melacli.errors import MelaError
 
 FORMATS = ("onnx", "torchscript", "npz")
@@ -438,7 +439,7 @@ class ExportedPolicy:
         return self.meta | {"task": self.task, "n_experts": self.n_experts, "format": self.fmt}
 
     def __iter__(self) -> Iterator[Any]:
-        """``fn, meta = load_exported(path)`` (the ``melacli.evaluate`` hook): ``fn`` is
+        """``fn, meta = load_exported(path)`` (the ``melacli.eval.runner`` hook): ``fn`` is
         :meth:`act_and_gate`, ``meta`` is :attr:`info`."""
         return iter((self.act_and_gate, self.info))
 

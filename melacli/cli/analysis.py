@@ -12,8 +12,8 @@ from typing import Annotated, Any
 
 import typer
 
-from melacli.cli_support import user_errors
-from melacli.console import console, table
+from melacli.cli.console import console, table
+from melacli.cli.support import user_errors
 
 RunArg = Annotated[Path, typer.Argument(help="run folder or policy.pt")]
 OutDirOpt = Annotated[

@@ -1,0 +1,1 @@
+"""Evaluation (``mela eval``): scenarios, the runner, metrics, video and the baseline."""
