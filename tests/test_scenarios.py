@@ -15,14 +15,8 @@ from melacli.env.locomotion import LocomotionEnv
 from melacli.errors import MelaError
 from melacli.eval.baseline import BaselineController
 from melacli.eval.runner import run_episode
-from melacli.eval.scenarios import (
-    BOX_BODY,
-    SCENARIOS,
-    get_scenario,
-    leg_actuators,
-    robot_mass,
-    select,
-)
+from melacli.eval.scenarios import SCENARIOS, get_scenario, select
+from melacli.eval.scenarios.robustness import BOX_BODY, leg_actuators, robot_mass
 
 SHORT = ["episode_s=0.4"]  # 10 policy steps
 

@@ -1,0 +1,252 @@
+"""Trotting and target scenarios: flat ground, the disturbance base, steering on the spot,
+target following and variable speed (fig. S4A, S5, note S3)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import Field, field_validator
+
+from melacli.eval import metrics as em
+from melacli.eval.scenarios.base import (
+    DisturbanceParams,
+    LocomotionParams,
+    Scenario,
+    ScenarioParams,
+)
+
+
+# ------------------------------------------------------------------------- trotting scenarios
+class LocomotionScenario(Scenario):
+    """Trotting forward on some ground, with a carrot goal ahead."""
+
+    Params = LocomotionParams
+    task = "trotting"
+
+    def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
+        x = 0.0 if env is None else float(env.physics.base_pos()[0])
+        return np.array([x + p.lead_m, 0.0])
+
+    def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
+        """No fall (unless allow_falls) and ends upright (last second), and the mean forward
+        speed is at least min_speed_frac (0.5) of the reference speed (0.3 m/s); a start in a
+        fall pose must first restore posture within max_restore_s, and the speed is then
+        averaged from the restore instant on."""
+        assert isinstance(p, LocomotionParams)
+        t0 = 0.0
+        if tr.started_fallen:
+            r = em.restore_time(tr, 0.0)
+            if r is None or r > p.max_restore_s:
+                return False
+            t0 = r
+        if not p.allow_falls and em.fall_count(tr) > 0:
+            return False
+        if not em.ends_upright(tr):
+            return False
+        v = tr["forward_speed"][tr["time"] >= t0]
+        return bool(len(v) and v.mean() >= p.min_speed_frac * tr.reference_speed)
+
+
+class DisturbanceScenario(LocomotionScenario):
+    """Trotting with a disturbance at ``at_s``."""
+
+    Params = DisturbanceParams
+
+    def disturbance_time(self, tr: em.Trace, p: ScenarioParams) -> float | None:
+        assert isinstance(p, DisturbanceParams)
+        return p.at_s
+
+    def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
+        """After the disturbance, posture is restored within max_restore_s (3 s) and trotting
+        resumes within max_resume_s (3 s) of that (see melacli.eval.metrics), and the robot ends
+        upright (last second); a fall in between is allowed if recovered."""
+        assert isinstance(p, LocomotionParams)
+        t_d = self.disturbance_time(tr, p)
+        if t_d is None:
+            return False
+        r = em.restore_time(tr, t_d)
+        if r is None or r > p.max_restore_s:
+            return False
+        s = em.resume_time(tr, t_d + r)
+        return s is not None and s <= p.max_resume_s and em.ends_upright(tr)
+
+
+class SteeringParams(ScenarioParams):
+    episode_s: float = Field(12.0, gt=0, le=120, description="episode length (s)")
+    pose: str = Field("stand", description="initial pose: gait or a fall pose of fig. S26")
+    radius_m: float = Field(0.25, gt=0, le=3, description="target distance (m)")
+    angle_deg: float = Field(90.0, gt=0, lt=180, description="target bearing change (deg)")
+    switch_s: float = Field(6.0, gt=0, description="target moves to the right at (s)")
+    max_heading_error_deg: float = Field(30.0, gt=0, le=180, description="success threshold")
+    max_drift_m: float = Field(0.75, gt=0, description="max trunk displacement (m)")
+
+
+class SteeringOnSpot(Scenario):
+    """A target ``radius_m`` away at ``angle_deg`` to the left; at ``switch_s`` it jumps to
+    ``angle_deg`` to the right of the heading the robot then has (fig. S4A, S6)."""
+
+    Params = SteeringParams
+    task = "target-following"
+    tracks_target = True
+
+    def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
+        assert isinstance(p, SteeringParams)
+        a = math.radians(p.angle_deg)
+        if env is None or t < p.switch_s - 1e-9:
+            return p.radius_m * np.array([math.cos(a), math.sin(a)])
+        if "right_goal" not in state:
+            yaw = env.physics.yaw()
+            state["right_heading"] = yaw - a
+            base = env.physics.base_pos()[:2]
+            state["right_goal"] = base + p.radius_m * np.array(
+                [math.cos(yaw - a), math.sin(yaw - a)]
+            )
+        return state["right_goal"]
+
+    def _phase_figures(self, tr: em.Trace, p: SteeringParams) -> dict[str, float]:
+        t, yaw_rate = tr["time"], tr["yaw_rate"]
+        out: dict[str, float] = {}
+        last = 0.5
+        for name, lo, hi in (("left", 0.0, p.switch_s), ("right", p.switch_s, p.episode_s)):
+            rows = (t > lo + 1e-9) & (t <= hi + 1e-9)
+            end = rows & (t > hi - last)
+            out[f"yaw_rate_{name}_rad_s"] = float(yaw_rate[rows].mean()) if rows.any() else 0.0
+            peak = yaw_rate[rows]
+            out[f"peak_yaw_rate_{name}_rad_s"] = (
+                float(peak[np.argmax(np.abs(peak))]) if rows.any() else 0.0
+            )
+            if name == "left":
+                target = math.radians(p.angle_deg)
+            else:
+                sw = np.flatnonzero(t >= p.switch_s - 1e-9)
+                yaw_sw = tr["rpy"][sw[0] - 1, 2] if len(sw) and sw[0] > 0 else 0.0
+                target = yaw_sw - math.radians(p.angle_deg)
+            err = np.abs(em.wrap_angle(tr["rpy"][end, 2] - target))
+            out[f"heading_error_{name}_end_deg"] = (
+                float(np.degrees(err.mean())) if end.any() else float("nan")
+            )
+        out["drift_m"] = (
+            float(np.linalg.norm(tr["base_pos"][:, :2], axis=1).max()) if len(tr) else 0.0
+        )
+        return out
+
+    def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
+        assert isinstance(p, SteeringParams)
+        return self._phase_figures(tr, p)
+
+    def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
+        """At the end of each phase (mean over its last 0.5 s) the heading is within
+        max_heading_error_deg (30 deg) of the target bearing (left: +angle_deg from the start;
+        right: -angle_deg from the heading at the switch), no fall, and the trunk stays within
+        max_drift_m (0.75 m) of its start."""
+        assert isinstance(p, SteeringParams)
+        f = self._phase_figures(tr, p)
+        lim = p.max_heading_error_deg
+        return bool(
+            f["heading_error_left_end_deg"] < lim
+            and f["heading_error_right_end_deg"] < lim
+            and em.fall_count(tr) == 0
+            and f["drift_m"] <= p.max_drift_m
+        )
+
+
+class TargetParams(ScenarioParams):
+    episode_s: float = Field(40.0, gt=0, le=120, description="episode length (s)")
+    pose: str = Field("prone", description="initial pose: gait or a fall pose of fig. S26")
+    lead_m: float = Field(0.5, ge=0, le=6, description="target starts this far ahead (m)")
+    speed_m_s: float = Field(0.25, ge=0, le=2, description="target speed along x (m/s)")
+    straight_s: float = Field(7.0, ge=0, description="straight motion until (s)")
+    amplitude_m: float = Field(1.0, ge=0, le=5, description="lateral sine amplitude (m)")
+    period_s: float = Field(12.0, gt=0, le=100, description="lateral sine period (s)")
+    settle_s: float = Field(10.0, ge=0, description="errors judged from this time on (s)")
+    max_error_m: float = Field(1.0, gt=0, description="success: mean distance error below (m)")
+
+
+class TargetFollowing(Scenario):
+    """Note S3: the target moves straight along +x at constant speed for ``straight_s`` (7 s),
+    then a lateral sine is superimposed until the end (40 s); the robot starts prone."""
+
+    Params = TargetParams
+    task = "target-following"
+    tracks_target = True
+
+    def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
+        assert isinstance(p, TargetParams)
+        y = 0.0
+        if t > p.straight_s:
+            y = p.amplitude_m * math.sin(2 * math.pi * (t - p.straight_s) / p.period_s)
+        return np.array([p.lead_m + p.speed_m_s * t, y])
+
+    def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
+        assert isinstance(p, TargetParams)
+        rows = tr["time"] >= p.settle_s
+        err = em.distance_error(tr)[rows]
+        return {"settled_distance_error_m": float(err.mean()) if len(err) else float("nan")}
+
+    def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
+        """The mean distance to the target from settle_s (10 s) on is at most max_error_m
+        (1 m), and the robot ends upright (last second)."""
+        assert isinstance(p, TargetParams)
+        e = self.extra_metrics(tr, p)["settled_distance_error_m"]
+        return bool(np.isfinite(e) and e <= p.max_error_m and em.ends_upright(tr))
+
+
+class VariableSpeedParams(ScenarioParams):
+    episode_s: float = Field(20.0, gt=0, le=120, description="episode length (s)")
+    speeds_m_s: list[float] = Field(
+        [0.15, 0.3, 0.45, 0.2], min_length=1, description="target speed of each segment (m/s)"
+    )
+    segment_s: float = Field(5.0, gt=0, le=60, description="length of each speed segment (s)")
+    lead_m: float = Field(0.5, ge=0, le=6, description="target starts this far ahead (m)")
+    max_error_m: float = Field(1.0, gt=0, description="success: mean distance error below (m)")
+
+    @field_validator("speeds_m_s")
+    @classmethod
+    def _speeds(cls, v: list[float]) -> list[float]:
+        if any(not 0 <= s <= 2 for s in v):
+            raise ValueError("every speed must lie in [0, 2] m/s")
+        return v
+
+
+class VariableSpeed(Scenario):
+    """A target moving along +x whose speed changes every ``segment_s`` (fig. S5)."""
+
+    Params = VariableSpeedParams
+    task = "target-following"
+    tracks_target = True
+
+    def target_x(self, t: float, p: VariableSpeedParams) -> float:
+        x, left = p.lead_m, t
+        for s in p.speeds_m_s:
+            dt = min(left, p.segment_s)
+            x += s * dt
+            left -= dt
+            if left <= 0:
+                return x
+        return x + p.speeds_m_s[-1] * left
+
+    def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
+        assert isinstance(p, VariableSpeedParams)
+        return np.array([self.target_x(t, p), 0.0])
+
+    def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
+        assert isinstance(p, VariableSpeedParams)
+        out: dict[str, float] = {}
+        t, v = tr["time"], tr["forward_speed"]
+        for i, _ in enumerate(p.speeds_m_s):
+            lo, hi = i * p.segment_s + 1.0, (i + 1) * p.segment_s  # 1 s to adapt
+            rows = (t > lo) & (t <= hi)
+            out[f"speed_segment{i}_m_s"] = float(v[rows].mean()) if rows.any() else float("nan")
+        err = em.distance_error(tr)[t >= p.segment_s]
+        out["settled_distance_error_m"] = float(err.mean()) if len(err) else float("nan")
+        return out
+
+    def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
+        """The mean distance to the target after the first segment is at most max_error_m
+        (1 m), no fall, and the robot ends upright (last second)."""
+        assert isinstance(p, VariableSpeedParams)
+        e = self.extra_metrics(tr, p)["settled_distance_error_m"]
+        return bool(
+            np.isfinite(e) and e <= p.max_error_m and em.fall_count(tr) == 0 and em.ends_upright(tr)
+        )
