@@ -13,6 +13,7 @@ from helpers_runs import make_run
 
 from melacli import export as ex
 from melacli.errors import MelaError
+from melacli.export import npz as ex_npz
 
 TINY = ["sac.actor_hidden=[16,16]", "sac.gate_hidden=[8,8]"]
 
@@ -147,7 +148,7 @@ def test_failed_parity_fails_the_export_and_writes_nothing(
         arrs["gate_b0"] = arrs["gate_b0"] + 1.0
         return arrs
 
-    monkeypatch.setattr(ex, "npz_arrays", broken)
+    monkeypatch.setattr(ex_npz, "npz_arrays", broken)  # where _write_npz looks it up
     with pytest.raises(MelaError, match="parity check failed"):
         ex.export_policy(runs["mela"], "npz", tmp_path / "p.npz", obs=parity_obs["mela"])
     assert list(tmp_path.iterdir()) == []

@@ -98,6 +98,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Export the deterministic policy as one file plus a sidecar JSON, parity-checked."""
         from melacli import export as ex
+        from melacli.checkpoint import read_json
 
         with _progress() as progress:
             if check is not None:
@@ -109,7 +110,7 @@ def register(app: typer.Typer) -> None:
                 paths = ex.export_policy(
                     run, format, out, with_gate, n_obs=observations, seed=seed, progress=progress
                 )
-                res = ex.ParityResult(**ex.read_json(paths[1])["parity"])
+                res = ex.ParityResult(**read_json(paths[1])["parity"])
         g = "" if res.gate_max_abs_error is None else f", gate {res.gate_max_abs_error:.2g}"
         console.print(
             f"parity: max |exported - torch| action {res.max_abs_error:.2g}{g} on "
