@@ -226,7 +226,7 @@ def test_traces_from_an_eval_file(runs: dict[str, Path], mela_traces: Traces, tm
 
 
 def test_traces_in_the_mela_eval_layout(runs: dict[str, Path], tmp_path: Path) -> None:
-    """/<scenario>/episode_NNNN with state datasets and no obs (melacli.eval.runner)."""
+    """/<scenario>/episode_NNNN with state datasets and no obs (melacli.eval.results)."""
     n = 40
     rng = np.random.default_rng(0)
     gate = rng.dirichlet(np.ones(4), n)

@@ -15,7 +15,10 @@ from typer.testing import CliRunner
 
 from melacli.errors import MelaError
 from melacli.eval import metrics as em
-from melacli.eval.runner import SCHEMA_VERSION, evaluate, load_any_policy, run_episode
+from melacli.eval.policies import load_any_policy
+from melacli.eval.results import SCHEMA_VERSION
+from melacli.eval.rollout import run_episode
+from melacli.eval.runner import evaluate
 from melacli.eval.scenarios import get_scenario
 
 DT = 0.04

@@ -181,7 +181,7 @@ def test_errors(runs: dict[str, Path], tmp_path: Path) -> None:
 
 def test_load_exported_unpacks_for_eval(runs: dict[str, Path], tmp_path: Path) -> None:
     f, _ = ex.export_policy(runs["mela"], "npz", tmp_path / "p.npz", obs=_fresh_obs(10))
-    fn, meta = ex.load_exported(f)  # the melacli.eval.runner hook
+    fn, meta = ex.load_exported(f)  # the melacli.eval.policies hook
     a, g = fn(_fresh_obs(3))
     assert a.shape == (3, 12) and g.shape == (3, 4)
     assert meta["task"] == "target-following" and meta["n_experts"] == 4

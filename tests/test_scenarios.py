@@ -14,7 +14,7 @@ from melacli.env import robot
 from melacli.env.locomotion import LocomotionEnv
 from melacli.errors import MelaError
 from melacli.eval.baseline import BaselineController
-from melacli.eval.runner import run_episode
+from melacli.eval.rollout import run_episode
 from melacli.eval.scenarios import SCENARIOS, get_scenario, select
 from melacli.eval.scenarios.robustness import BOX_BODY, leg_actuators, robot_mass
 

@@ -192,7 +192,7 @@ def read_traces(path: str | Path, policy_hz: float = 25.0) -> Traces:
 
     - ``obs`` (T, 25) (optional beside it: ``time``/``time_s``, ``height``/``base_height``,
       ``reference``, ``action``, ``joint_pos``, ``gate``, ``disturbance``), or
-    - the ``mela eval`` layout (``melacli.eval.runner``: ``/<scenario>/episode_NNNN`` with
+    - the ``mela eval`` layout (``melacli.eval.results``: ``/<scenario>/episode_NNNN`` with
       ``base_quat``, ``base_lin_vel``, ``base_ang_vel``, ``joint_pos``, ``height``, ``yaw_rate``,
       ``reference``, ``action``, ``gate``...); observations are then rebuilt from the states
       (see :func:`_obs_from_eval`) and an episode's ``disturbance_s`` attribute marks the push.

@@ -108,7 +108,7 @@ def render_video(
     """Replay ``episode`` of ``scenario`` with rendering and write an MP4 to ``path``."""
     import mujoco
 
-    from melacli.eval.runner import run_episode
+    from melacli.eval.rollout import run_episode
     from melacli.render import write_video
 
     try:

@@ -100,7 +100,7 @@ class ExportedPolicy:
         return self.meta | {"task": self.task, "n_experts": self.n_experts, "format": self.fmt}
 
     def __iter__(self) -> Iterator[Any]:
-        """``fn, meta = load_exported(path)`` (the ``melacli.eval.runner`` hook): ``fn`` is
+        """``fn, meta = load_exported(path)`` (the ``melacli.eval.policies`` hook): ``fn`` is
         :meth:`act_and_gate`, ``meta`` is :attr:`info`."""
         return iter((self.act_and_gate, self.info))
 

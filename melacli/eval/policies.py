@@ -1,0 +1,120 @@
+"""What ``mela eval --policy`` accepts: torch run folders and policy files, exported files, the
+baseline; each as a numpy policy that masks what its training task did not observe."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from melacli.env import layout
+from melacli.errors import MelaError
+
+
+class PolicyFn(Protocol):
+    """What the runner drives: ``reset(env)`` at each episode start, then ``act`` each step."""
+
+    name: str
+    n_experts: int  # 0 for policies without a gate
+
+    def reset(self, env: Any) -> None: ...
+
+    def act(self, obs: np.ndarray, env: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        """obs (25,) float32, the full observation -> action (12,) in [-1, 1], gate (N,)|None."""
+        ...
+
+
+class TorchPolicy:
+    """A trained actor (run folder or policy.pt): deterministic action ``tanh(mean)``."""
+
+    def __init__(self, path: str | Path) -> None:
+        import torch
+
+        from melacli.checkpoint import load_policy
+        from melacli.env.tasks import TASKS
+
+        self._torch = torch
+        self.actor, blob = load_policy(path)
+        meta = blob.get("meta", {}) or {}
+        self.task = str(meta.get("task", "target-following"))
+        fields = TASKS[self.task].obs_fields if self.task in TASKS else tuple(layout.FIELDS)
+        self.mask = layout.mask_for(fields)
+        self.arch = str(blob["actor_spec"]["arch"])
+        self.n_experts = int(getattr(self.actor, "n_experts", 1)) if self.arch != "expert" else 0
+        self.name = str(path)
+
+    def reset(self, env: Any) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, env: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        torch = self._torch
+        with torch.no_grad():
+            x = torch.as_tensor(np.asarray(obs, np.float32) * self.mask).unsqueeze(0)
+            mean, _, gate = self.actor(x)
+            a = torch.tanh(mean)[0].double().numpy()
+        return a, (gate[0].double().numpy() if gate is not None else None)
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "torch", "arch": self.arch, "task": self.task, "n_experts": self.n_experts}
+
+
+class ExportedPolicy:
+    """An exported policy. Contract of the hook ``melacli.export.load_exported(path)``: it
+    returns ``(fn, meta)`` with ``fn(obs (B, 25) float32) -> (action (B, 12) in [-1, 1],
+    gate (B, N) or None)`` and ``meta`` a dict with at least ``task``."""
+
+    def __init__(self, path: Path) -> None:
+        try:
+            from melacli import export  # type: ignore[attr-defined]
+        except ImportError:
+            export = None
+        if export is None or not hasattr(export, "load_exported"):
+            raise MelaError(
+                f"--policy: {path}: exported policies need melacli.export (load_exported); "
+                "give a run folder, a policy.pt or baseline instead"
+            )
+        from melacli.env.tasks import TASKS
+
+        self.fn, meta = export.load_exported(path)
+        self.task = str((meta or {}).get("task", "target-following"))
+        fields = TASKS[self.task].obs_fields if self.task in TASKS else tuple(layout.FIELDS)
+        self.mask = layout.mask_for(fields)
+        n = int((meta or {}).get("n_experts", 0) or 0)
+        self.n_experts = n if n > 1 else 0
+        self.name = str(path)
+
+    def reset(self, env: Any) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, env: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        a, g = self.fn((np.asarray(obs, np.float32) * self.mask)[None])
+        return np.asarray(a, np.float64)[0], (None if g is None else np.asarray(g)[0])
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "exported", "task": self.task, "n_experts": self.n_experts}
+
+
+POLICY_HELP = "a run folder, a policy.pt, an exported .onnx/.npz/.jit.pt file, or baseline"
+
+
+def load_any_policy(spec: str | Path) -> PolicyFn:
+    """``baseline`` | run folder | ``.pt`` file | ``.onnx``/``.npz`` export -> a policy."""
+    if str(spec) == "baseline":
+        from melacli.eval.baseline import BaselineController
+
+        return BaselineController()
+    p = Path(spec)
+    if not p.exists():
+        raise MelaError(f"--policy: '{spec}' not found; give {POLICY_HELP}")
+    if p.name.endswith(".jit.pt") or p.suffix in (".onnx", ".npz"):  # melacli.export files
+        return ExportedPolicy(p)
+    if p.is_dir() or p.suffix == ".pt":
+        return TorchPolicy(p)
+    raise MelaError(f"--policy: '{spec}' has an unknown type '{p.suffix}'; give {POLICY_HELP}")
+
+
+def describe_policy(pol: PolicyFn) -> dict[str, Any]:
+    if hasattr(pol, "describe"):
+        return {"spec": pol.name, **pol.describe()}
+    return {"spec": pol.name, "kind": "baseline", "n_experts": 0}
