@@ -11,15 +11,9 @@ import torch
 
 from melacli.errors import MelaError
 from melacli.nets import build_actor
+from melacli.train.losses import sample_action, smoothing_loss, tanh_gaussian_log_prob
 from melacli.train.replay import ReplayBuffer
-from melacli.train.sac import (
-    SAC,
-    SACConfig,
-    make_actor,
-    sample_action,
-    smoothing_loss,
-    tanh_gaussian_log_prob,
-)
+from melacli.train.sac import SAC, SACConfig, make_actor
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -261,7 +255,7 @@ def test_cuda_without_cuda_is_a_mela_error() -> None:
 
 
 def test_alpha_gradient_written_out_equals_autograd() -> None:
-    from melacli.train.sac import alpha_loss, alpha_loss_grad
+    from melacli.train.losses import alpha_loss, alpha_loss_grad
 
     g = torch.Generator().manual_seed(0)
     log_prob = torch.randn(257, generator=g) * 3
@@ -275,7 +269,7 @@ def test_alpha_gradient_written_out_equals_autograd() -> None:
 
 @pytest.mark.parametrize("fused", [True, False])
 def test_adam_step_equals_optimizer_step_bitwise(fused: bool) -> None:
-    from melacli.train.sac import adam_step
+    from melacli.train.optim import adam_step
 
     def make() -> tuple[list[torch.Tensor], torch.optim.Adam]:
         g = torch.Generator().manual_seed(0)

@@ -26,7 +26,8 @@ import torch
 
 from melacli.env import layout
 from melacli.nets import build_actor
-from melacli.train.sac import SAC, SACConfig, resolve_device
+from melacli.train.optim import resolve_device
+from melacli.train.sac import SAC, SACConfig
 
 FAST_BATCH = 4096
 """Batch of the fast configuration (bf16 GEMMs on AMX reach their speed from about 2k rows)."""

@@ -1,9 +1,11 @@
 """Soft Actor-Critic with the MELA smoothing loss (paper note S2, eq. 1; table S7).
 
-Reads top to bottom: the config, the tanh-Gaussian policy's sample and log-prob, the three losses
-(:func:`critic_loss`, :func:`actor_loss` with :func:`smoothing_loss`, :func:`alpha_loss`), then
-:class:`SAC`, which owns the twin critics, their targets, the optimisers and the temperature, and
-performs one :meth:`SAC.update` on a batch from :class:`melacli.train.replay.ReplayBuffer`.
+Reads top to bottom: the config, then :class:`SAC`, which owns the twin critics, their targets,
+the optimisers and the temperature, and performs one :meth:`SAC.update` on a batch from
+:class:`melacli.train.replay.ReplayBuffer`. The tanh-Gaussian policy's sample and log-prob and
+the three losses (:func:`critic_loss`, :func:`actor_loss` with :func:`smoothing_loss`,
+:func:`alpha_loss`) are in :mod:`melacli.train.losses`; the device, allocator and fused-Adam
+step in :mod:`melacli.train.optim`.
 
 Batches are dicts of tensors: ``obs`` (B, obs_dim), ``action`` (B, act_dim) in [-1, 1],
 ``reward`` (B,), ``next_obs`` (B, obs_dim), ``done`` (B,) = 1.0 only on a *true* termination
@@ -14,22 +16,29 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import ctypes
 import math
 from collections.abc import Iterable, Iterator
 from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from pydantic import Field, model_validator
 
 from melacli.config import StrictModel
 from melacli.env import layout
 from melacli.env.robot import ACTION_HIGH, ACTION_LOW
-from melacli.errors import MelaError
 from melacli.nets import Actor, TwinQ, build_actor
 from melacli.nets.critic import stack_legacy_critic_opt_state
+from melacli.train.losses import (
+    _pre_tanh_sample,
+    actor_loss,
+    alpha_loss,
+    alpha_loss_grad,
+    critic_loss,
+    sample_action,
+    smoothing_loss,
+)
+from melacli.train.optim import adam_step, clear_grads, resolve_device, tune_cpu_allocator
 
 
 class SACConfig(StrictModel):
@@ -115,142 +124,8 @@ def make_actor(cfg: SACConfig, arch: str, n_experts: int = 8, seed: int | None =
 
 
 # --------------------------------------------------------------------------------------------
-# The tanh-squashed Gaussian policy
-# --------------------------------------------------------------------------------------------
-
-
-def tanh_gaussian_log_prob(
-    u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor
-) -> torch.Tensor:
-    """log pi(a|s) of ``a = tanh(u)``, ``u ~ N(mean, exp(log_std)^2)``, summed over actions.
-
-    Change of variables: ``log pi(a) = log N(u) - sum log(1 - tanh(u)^2)``, with the stable form
-    ``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``. Shapes: (B, A) each -> (B,).
-    """
-    z = (u - mean) * torch.exp(-log_std)
-    log_normal = -0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
-    log_det = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
-    return (log_normal - log_det).sum(-1)
-
-
-def sample_action(
-    mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Reparameterised sample ``a = tanh(mean + std * eps)`` and its log-prob: (B, A), (B,)."""
-    u = _pre_tanh_sample(mean, log_std, generator)
-    return torch.tanh(u), tanh_gaussian_log_prob(u, mean, log_std)
-
-
-def _pre_tanh_sample(
-    mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
-) -> torch.Tensor:
-    """``u = mean + exp(log_std) * eps``, ``eps ~ N(0, 1)`` drawn from ``generator``: (B, A)."""
-    eps = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
-    return mean + torch.exp(log_std) * eps
-
-
-# --------------------------------------------------------------------------------------------
-# Losses
-# --------------------------------------------------------------------------------------------
-
-
-def critic_loss(q1: torch.Tensor, q2: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Soft Bellman residual of both Q networks: ``mse(q1, y) + mse(q2, y)``; (B,) -> scalar.
-
-    ``y = r + gamma (1 - done) (min_j Q'_j(s', a') - alpha log pi(a'|s'))``, ``a' ~ pi(s')``.
-    """
-    return F.mse_loss(q1, target) + F.mse_loss(q2, target)
-
-
-def smoothing_loss(
-    mean_action: torch.Tensor,
-    joint_pos: torch.Tensor,
-    low: torch.Tensor,
-    high: torch.Tensor,
-) -> torch.Tensor:
-    """Paper eq. 1: ``J = ||mu(s) - q||_2``, averaged over the batch.
-
-    ``mean_action`` (B, A) is the deterministic action ``tanh(mean)`` in [-1, 1]; it is mapped to
-    joint references (rad) by ``low + (a + 1) / 2 * (high - low)`` and compared with the measured
-    joint positions ``joint_pos`` (B, A) (rad). Returns a scalar (rad).
-    """
-    reference = low + (mean_action + 1.0) * 0.5 * (high - low)
-    return torch.linalg.vector_norm(reference - joint_pos, ord=2, dim=-1).mean()
-
-
-def actor_loss(
-    log_prob: torch.Tensor,
-    q_min: torch.Tensor,
-    alpha: torch.Tensor,
-    smoothing: torch.Tensor,
-    coef: float,
-) -> torch.Tensor:
-    """SAC policy loss ``E[alpha log pi(a|s) - min_j Q_j(s, a)]`` plus ``coef * J_smoothing``.
-
-    The smoothing term (eq. 1) is back-propagated directly into the actor, not put in the reward.
-    """
-    return (alpha * log_prob - q_min).mean() + coef * smoothing
-
-
-def alpha_loss(
-    log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float
-) -> torch.Tensor:
-    """Automatic temperature (note S2, eq. 2): ``-E[log_alpha (log pi(a|s) + H_target)]``."""
-    return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
-
-
-def alpha_loss_grad(log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
-    """``d alpha_loss / d log_alpha = -E[log pi(a|s) + H_target]`` (a scalar), written out: the
-    temperature step needs no autograd graph (saves a backward pass per update)."""
-    return -(log_prob.detach() + target_entropy).mean()
-
-
-# --------------------------------------------------------------------------------------------
 # The agent
 # --------------------------------------------------------------------------------------------
-
-
-def resolve_device(name: str) -> torch.device:
-    """``cpu`` or ``cuda[:N]``; a CUDA request without CUDA raises :class:`MelaError`."""
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise MelaError(f"sac.device: '{name}' is not a torch device; use cpu or cuda") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise MelaError(
-            f"sac.device: '{name}' requested but CUDA is not available in this torch build "
-            f'({torch.__version__}); use --set sac.device="cpu"'
-        )
-    if device.type not in ("cpu", "cuda"):
-        raise MelaError(f"sac.device: '{name}' is not supported; use cpu or cuda")
-    return device
-
-
-_ALLOCATOR_TUNED = False
-
-
-def tune_cpu_allocator() -> bool:
-    """Keep freed activation buffers in the process heap instead of returning them to the OS.
-
-    glibc serves blocks over 128 KiB with mmap and unmaps them on free, so every large
-    activation of a big-batch update page-faults afresh (measured here: elementwise ops 2-20x
-    slower, with large run-to-run noise, inside a VM). Raising the mmap and trim thresholds to
-    32 MiB / 1 GiB keeps those pages mapped. Process-wide, idempotent; a no-op off glibc.
-    Returns whether the thresholds were set.
-    """
-    global _ALLOCATOR_TUNED
-    if _ALLOCATOR_TUNED:
-        return True
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
-        ok = libc.mallopt(m_mmap_threshold, 32 << 20) == 1
-        ok = ok and libc.mallopt(m_trim_threshold, 1 << 30) == 1
-        ok = ok and libc.mallopt(m_top_pad, 64 << 20) == 1
-    except (OSError, AttributeError):
-        return False
-    _ALLOCATOR_TUNED = ok
-    return ok
 
 
 def _adam(
@@ -262,73 +137,6 @@ def _adam(
     else:
         kwargs["foreach"] = device.type != "cpu"  # plain for-loop Adam on CPU: the baseline
     return torch.optim.Adam(params, **kwargs)
-
-
-def adam_step(opt: torch.optim.Optimizer) -> None:
-    """``opt.step()`` for a one-group fused Adam, calling the fused kernel directly.
-
-    ``Optimizer.step`` spends ~0.17 ms of Python per call here (hooks, profiler label, grouping
-    tensors by device and dtype) around a ~0.1 ms kernel; an update makes three steps. This does
-    what ``torch.optim.adam._fused_adam`` does for one device and dtype (add 1 to the step
-    counters, then ``torch._fused_adam_``) on the optimiser's own state, so the numbers and
-    ``state_dict()`` are the same. Anything else (first step, a missing gradient, amsgrad,
-    several groups, not fused) goes through ``opt.step()``. The lists of state tensors are kept
-    on the optimiser between calls while its ``state`` is the same object (``load_state_dict``
-    replaces it).
-    """
-    groups = opt.param_groups
-    group = groups[0]
-    params: list[torch.Tensor] = group["params"]
-    cache = getattr(opt, "_mela_adam_cache", None)
-    if cache is None or cache[0] is not opt.state or cache[1] is not params:
-        cache = None
-        if (
-            len(groups) == 1
-            and isinstance(opt, torch.optim.Adam)
-            and group.get("fused")
-            and not group.get("amsgrad")
-            and not group.get("decoupled_weight_decay")
-            and len(opt.state) == len(params)
-        ):
-            states = [opt.state[p] for p in params]
-            cache = (
-                opt.state,
-                params,
-                [st["exp_avg"] for st in states],
-                [st["exp_avg_sq"] for st in states],
-                [st["step"] for st in states],
-            )
-            opt._mela_adam_cache = cache  # type: ignore[attr-defined]
-    grads = [p.grad for p in params]
-    if cache is None or any(g is None for g in grads):
-        opt.step()
-        return
-    _, _, exp_avgs, exp_avg_sqs, steps = cache
-    beta1, beta2 = group["betas"]
-    torch._foreach_add_(steps, 1)
-    torch._fused_adam_(
-        params,
-        grads,  # type: ignore[arg-type]
-        exp_avgs,
-        exp_avg_sqs,
-        [],
-        steps,
-        amsgrad=False,
-        lr=group["lr"],
-        beta1=beta1,
-        beta2=beta2,
-        weight_decay=group["weight_decay"],
-        eps=group["eps"],
-        maximize=group["maximize"],
-        grad_scale=None,
-        found_inf=None,
-    )
-
-
-def clear_grads(params: list[torch.Tensor]) -> None:
-    """``zero_grad(set_to_none=True)`` without the optimiser's hooks and profiler label."""
-    for p in params:
-        p.grad = None
 
 
 class SAC:
