@@ -1,5 +1,6 @@
-"""``mela bench train`` and ``mela bench memory``: whole-loop speed against Stable-Baselines3 and
-peak memory of paper-scale runs. ``register(bench_app)`` adds them to the bench sub-app."""
+"""``mela bench``: ``env`` (env steps/s against raw ``mj_step``) and ``learner`` (SAC
+sample-updates/s) on :data:`bench_app`; ``train`` (whole-loop speed against Stable-Baselines3)
+and ``memory`` (peak memory of paper-scale runs), which ``register(bench_app)`` adds."""
 
 from __future__ import annotations
 
@@ -19,6 +20,68 @@ def _save_bench(out: Path | None, name: str, rows: list[dict[str, Any]]) -> None
 
         atomic_write_json(out, {"bench": name, "version": __version__, "rows": rows})
         console.print(f"wrote {out}")
+
+
+bench_app = typer.Typer(help="Speed benchmarks (ratios measured in one run).", no_args_is_help=True)
+
+
+@bench_app.command("env")
+@user_errors
+def bench_env_cmd(
+    task: Annotated[str, typer.Option(help="task whose env is timed")] = "trotting",
+    n_envs: Annotated[int, typer.Option(min=1, help="environments in the batch")] = 8,
+    repeats: Annotated[int, typer.Option(min=1, help="interleaved repeats (median)")] = 5,
+    seconds: Annotated[float, typer.Option(min=0.1, help="seconds per measurement")] = 1.0,
+    out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
+) -> None:
+    """Policy steps/s of the env against raw mj_step(nstep=40), 1 and 2 threads, same run."""
+    from melacli.bench.env import bench_env
+    from melacli.env.tasks import get_task
+
+    get_task(task)
+    with console.status("timing environments..."):
+        rows = bench_env(task, n_envs=n_envs, repeats=repeats, seconds=seconds)
+    cols = ["name", "threads", "n_envs", "steps_per_s", "ratio", "cpu", "spread", "target"]
+    console.print(
+        table(f"bench env: {task}, {repeats} repeats", cols, [[r[c] for c in cols] for r in rows])
+    )
+    _save_bench(out, "env", rows)
+
+
+@bench_app.command("learner")
+@user_errors
+def bench_learner_cmd(
+    repeats: Annotated[int, typer.Option(min=1, help="round-robin repeats (median)")] = 3,
+    seconds: Annotated[float, typer.Option(min=0.2, help="seconds per measurement")] = 2.0,
+    experts: Annotated[int, typer.Option(min=2, help="experts of the MELA/MoE actors")] = 8,
+    threads: Annotated[int | None, typer.Option(min=1, help="torch threads (default: all)")] = None,
+    device: Annotated[str, typer.Option(help="cpu or cuda")] = "cpu",
+    out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
+) -> None:
+    """Sample-updates/s of one SAC update: plain fp32 batch 256 vs mela's expert, MELA, MoE."""
+    from melacli.bench.learner import bench_learner
+
+    with console.status("timing SAC updates...") as status:
+        rows = bench_learner(
+            repeats=repeats,
+            seconds=seconds,
+            device=device,
+            experts=experts,
+            threads=threads,
+            progress=lambda msg: status.update(msg),
+        )
+    cols = [
+        "name",
+        "arch",
+        "batch",
+        "dtype",
+        "updates_per_s",
+        "sample_updates_per_s",
+        "ratio",
+        "cost_vs_expert",
+    ]
+    console.print(table(f"bench learner ({device})", cols, [[r[c] for c in cols] for r in rows]))
+    _save_bench(out, "learner", rows)
 
 
 def register(bench_app: typer.Typer) -> None:
