@@ -8,6 +8,9 @@
 - :mod:`~melacli.analysis.h5`: the atomic HDF5 writer (schema version, mela version, config).
 
 Heavy modules are imported by the callers, so importing this package stays cheap.
+
+May import :mod:`melacli.errors`, :mod:`melacli.checkpoint`, :mod:`melacli.env` and
+:mod:`melacli.export`; never train, eval, bench or the CLI.
 """
 
 from __future__ import annotations

@@ -1,5 +1,16 @@
 """The Jueying environments; importing this registers ``mela/FallRecovery-v0``,
-``mela/Trotting-v0`` and ``mela/TargetFollowing-v0`` with gymnasium."""
+``mela/Trotting-v0`` and ``mela/TargetFollowing-v0`` with gymnasium.
+
+Inside: :mod:`~melacli.env.robot` (MJCF names, joint table, action bounds), ``physics``
+(state accessors on MuJoCo data), ``control`` (action filter), ``gait`` (reference trot),
+``rewards`` (table S3 terms), ``tasks`` (the three tasks and their weights), ``config`` (the
+env's config models), ``layout`` (the 25-float observation), ``poses`` and ``keyframes``,
+``locomotion`` (:class:`LocomotionEnv`), ``vector`` and ``procvec`` (batches on threads or
+worker processes), ``watch`` (scripted rollouts for ``mela env watch``).
+
+May import only :mod:`melacli.config`, :mod:`melacli.errors` and :mod:`melacli.paths`; never
+nets, train, eval, export, analysis, bench or the CLI.
+"""
 
 from __future__ import annotations
 

@@ -25,7 +25,7 @@ observations), one module per format (:mod:`~melacli.export.onnx`,
 :mod:`~melacli.export.torchscript`, :mod:`~melacli.export.npz`), :mod:`~melacli.export.load`
 (exported files as numpy policies), :mod:`~melacli.export.parity` (the parity check),
 :mod:`~melacli.export.sidecar` (the sidecar JSON) and :mod:`~melacli.export.writer`
-(:func:`export_policy`). This package re-exports their public names.
+(:func:`export_policy`). This package re-exports the names its callers use.
 
 May import :mod:`melacli.checkpoint`, :mod:`melacli.env`, :mod:`melacli.nets` (through the
 checkpoint), :mod:`melacli.errors`; never :mod:`melacli.train`, :mod:`melacli.eval` or the CLI.
@@ -33,17 +33,7 @@ checkpoint), :mod:`melacli.errors`; never :mod:`melacli.train`, :mod:`melacli.ev
 
 from __future__ import annotations
 
-from melacli.export.formats import (
-    EXPORT_FORMAT,
-    EXPORT_VERSION,
-    FORMATS,
-    ONNX_OPSET,
-    PARITY_MIN_OBS,
-    PARITY_TOL,
-    SUFFIX,
-    Progress,
-    sidecar_path,
-)
+from melacli.export.formats import FORMATS, PARITY_MIN_OBS, PARITY_TOL, SUFFIX, sidecar_path
 from melacli.export.load import ExportedPolicy, detect_format, load_exported
 from melacli.export.npz import npz_arrays, npz_equations, numpy_forward
 from melacli.export.parity import ParityResult, check_parity, verify_export
@@ -59,17 +49,13 @@ from melacli.export.source import (
 from melacli.export.writer import default_out, export_policy
 
 __all__ = [
-    "EXPORT_FORMAT",
-    "EXPORT_VERSION",
     "FORMATS",
-    "ONNX_OPSET",
     "PARITY_MIN_OBS",
     "PARITY_TOL",
     "SUFFIX",
     "DeterministicPolicy",
     "ExportedPolicy",
     "ParityResult",
-    "Progress",
     "SourcePolicy",
     "check_parity",
     "default_out",

@@ -2,6 +2,8 @@
 
 Build an actor by architecture name with :func:`build_actor`; every actor has a JSON-friendly
 ``spec`` so ``build_actor(**actor.spec)`` rebuilds the same structure from a run folder.
+
+May import only :mod:`melacli.env.layout` (the observation layout) besides torch.
 """
 
 from __future__ import annotations
