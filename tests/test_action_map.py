@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from melacli import robot
+from melacli.env import robot
 from melacli.env.config import ActionConfig, EnvConfig, upgrade_env_dict
 from melacli.env.control import ActionMap
 from melacli.env.gait import ReferenceGait

@@ -13,6 +13,7 @@ from helpers_runs import make_run
 
 from melacli import export as ex
 from melacli.errors import MelaError
+from melacli.export import npz as ex_npz
 
 TINY = ["sac.actor_hidden=[16,16]", "sac.gate_hidden=[8,8]"]
 
@@ -147,7 +148,7 @@ def test_failed_parity_fails_the_export_and_writes_nothing(
         arrs["gate_b0"] = arrs["gate_b0"] + 1.0
         return arrs
 
-    monkeypatch.setattr(ex, "npz_arrays", broken)
+    monkeypatch.setattr(ex_npz, "npz_arrays", broken)  # where _write_npz looks it up
     with pytest.raises(MelaError, match="parity check failed"):
         ex.export_policy(runs["mela"], "npz", tmp_path / "p.npz", obs=parity_obs["mela"])
     assert list(tmp_path.iterdir()) == []
@@ -180,7 +181,7 @@ def test_errors(runs: dict[str, Path], tmp_path: Path) -> None:
 
 def test_load_exported_unpacks_for_eval(runs: dict[str, Path], tmp_path: Path) -> None:
     f, _ = ex.export_policy(runs["mela"], "npz", tmp_path / "p.npz", obs=_fresh_obs(10))
-    fn, meta = ex.load_exported(f)  # the melacli.evaluate hook
+    fn, meta = ex.load_exported(f)  # the melacli.eval.policies hook
     a, g = fn(_fresh_obs(3))
     assert a.shape == (3, 12) and g.shape == (3, 4)
     assert meta["task"] == "target-following" and meta["n_experts"] == 4

@@ -10,19 +10,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from melacli import robot
-from melacli.baseline import BaselineController
+from melacli.env import robot
 from melacli.env.locomotion import LocomotionEnv
 from melacli.errors import MelaError
-from melacli.evaluate import run_episode
-from melacli.scenarios import (
-    BOX_BODY,
-    SCENARIOS,
-    get_scenario,
-    leg_actuators,
-    robot_mass,
-    select,
-)
+from melacli.eval.baseline import BaselineController
+from melacli.eval.rollout import run_episode
+from melacli.eval.scenarios import SCENARIOS, get_scenario, select
+from melacli.eval.scenarios.robustness import BOX_BODY, leg_actuators, robot_mass
 
 SHORT = ["episode_s=0.4"]  # 10 policy steps
 

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
-from melacli import robot
+from melacli.env import robot
 from melacli.env.config import ActionConfig
 
 

@@ -1,5 +1,5 @@
 """Stage 1 (``mela pretrain``) and stage 2 (``mela cotrain``) runners: build the actor, the run
-folder and the :class:`~melacli.trainer.Trainer`."""
+folder and the :class:`~melacli.train.trainer.Trainer`."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from melacli.checkpoint import load_checkpoint, load_policy, new_run_dir, read_j
 from melacli.env.config import upgrade_env_dict
 from melacli.errors import MelaError
 from melacli.nets import build_actor
-from melacli.runconfig import CotrainConfig, PretrainConfig
-from melacli.trainer import Reporter, Trainer, TrainResult
+from melacli.train.runconfig import CotrainConfig, PretrainConfig
+from melacli.train.trainer import Reporter, Trainer, TrainResult
 
 
 def expert_actor(cfg: PretrainConfig | CotrainConfig, seed: int) -> Any:
@@ -43,7 +43,7 @@ def pretrain(
                 "imitation.samples: the reference fit is for the trotting expert; "
                 "set it to 0 for this stage"
             )
-        from melacli.imitation import fit_actor
+        from melacli.train.imitation import fit_actor
 
         extra["imitation"] = fit_actor(actor, cfg.imitation, cfg.env, cfg.train.seed)
     trainer = Trainer(cfg, actor, run_dir, "pretrain", stage, device=device, extra_meta=extra)

@@ -13,8 +13,8 @@ from pydantic import Field
 from melacli.config import StrictModel, build_config
 from melacli.env.config import EnvConfig
 from melacli.env.tasks import default_env_config_dict
-from melacli.imitation import ImitationConfig
-from melacli.sac import SACConfig
+from melacli.train.imitation import ImitationConfig
+from melacli.train.sac import SACConfig
 
 STAGES = ("fall-recovery", "trotting", "cotrain")
 

@@ -1,0 +1,179 @@
+"""``mela eval``: run a policy through the scenarios, measure, and write the summary and traces.
+
+Episodes are seeded: episode ``i`` of a scenario draws its terrain from
+``SeedSequence([seed, i])`` (first word) and resets the env with the second, so results do not
+depend on ``--workers`` (each episode is computed alone, in any process). With ``workers > 1``
+the episodes run in a ``ProcessPoolExecutor`` (spawned processes, torch at one thread).
+
+Policies (:func:`~melacli.eval.policies.load_any_policy`): a run folder or ``policy.pt``
+(``melacli.checkpoint``), the string ``baseline`` (``melacli.eval.baseline``), or an exported
+``.onnx`` / ``.npz`` file through ``melacli.export.load_exported`` (see
+:class:`~melacli.eval.policies.ExportedPolicy` for the contract). The env gives the full
+25-entry observation; each policy zeroes the fields its training task did not observe.
+
+Output folder (``--out``, default ``evals/<scenario>-<time>``)::
+
+    summary.json   per scenario: params, success rule, success rate with its 95 % Wilson
+                   interval, every metric's mean/std/min/max/n, and each episode's figures
+    traces.h5      per-episode traces (layout below)
+    <scenario>.mp4 with --video: the first episode, gate weights beside it for gated policies
+
+Both files are written to a temporary file in the same folder, then moved with os.replace.
+
+traces.h5 layout (schema version 1)::
+
+    /                        attrs: format="mela-eval-traces", schema_version=1, mela_version,
+                             created, policy (JSON), seed, episodes, config (JSON: every
+                             scenario's params), fields (JSON: name -> [shape, meaning])
+    /<scenario>/             attrs: task, description, params (JSON), success_rule
+    /<scenario>/episode_0000 attrs: episode, seed, init_pose, start_upright, success, diverged,
+                             disturbance_s (NaN if none), metrics (JSON)
+        time, base_pos, base_quat, base_lin_vel, base_ang_vel, rpy, tilt, ground, height,
+        forward_speed, yaw_rate, joint_pos, joint_vel, action, reference, torque,
+        foot_contact, body_contact, trunk_contact, reward, goal   (T rows, one per 40 ms step;
+        each dataset's attrs: shape, meaning with units; see melacli.eval.metrics.TRACE_FIELDS)
+        gate                 (T, N) expert weights, MELA and MoE policies only
+        reward_terms/<term>  (T,) each table S3 term of the task's reward
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from melacli import __version__
+from melacli.errors import MelaError
+from melacli.eval.policies import PolicyFn, describe_policy, load_any_policy
+from melacli.eval.results import (
+    SCHEMA_VERSION,
+    SUMMARY_FORMAT,
+    summarise,
+    write_summary,
+    write_traces,
+)
+from melacli.eval.rollout import EpisodeResult, run_episode
+from melacli.eval.scenarios import SCENARIOS, select
+
+# --------------------------------------------------------------------------------- the workers
+_POLICY_CACHE: dict[str, PolicyFn] = {}
+
+
+def _init_worker() -> None:
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def _job(args: tuple[str, dict[str, Any], str, int, int]) -> EpisodeResult:
+    """Worker entry: one episode, by names and plain data (picklable)."""
+    name, params, spec, seed, episode = args
+    scen = SCENARIOS[name]
+    p = scen.Params.model_validate(params)
+    if spec not in _POLICY_CACHE:
+        _POLICY_CACHE[spec] = load_any_policy(spec)
+    return run_episode(scen, p, _POLICY_CACHE[spec], seed, episode)
+
+
+# ------------------------------------------------------------------------------------- runner
+@dataclass
+class EvalResult:
+    out_dir: Path
+    summary: dict[str, Any]
+    summary_path: Path
+    traces_path: Path
+    videos: list[Path]
+
+
+def default_out_dir(scenario: str, root: Path = Path("evals")) -> Path:
+    """``evals/<scenario>-YYYYmmdd-HHMMSS`` (suffixed if taken)."""
+    base = Path(root) / f"{scenario}-{time.strftime('%Y%m%d-%H%M%S')}"
+    p, k = base, 1
+    while p.exists():
+        p = Path(f"{base}-{k}")
+        k += 1
+    return p
+
+
+def evaluate(
+    scenario: str,
+    policy: str,
+    episodes: int = 10,
+    workers: int = 1,
+    seed: int = 0,
+    overrides: Sequence[str] = (),
+    out_dir: Path | None = None,
+    video: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> EvalResult:
+    """Run ``episodes`` seeded episodes of ``scenario`` (a name or ``all``) with ``policy``."""
+    if episodes < 1:
+        raise MelaError(f"--episodes: {episodes} must be at least 1")
+    if workers < 1:
+        raise MelaError(f"--workers: {workers} must be at least 1")
+    chosen = select(scenario, overrides)
+    pol = load_any_policy(policy)  # errors early, in this process
+    jobs = [
+        (s.name, p.model_dump(), str(policy), int(seed), i)
+        for s, p in chosen
+        for i in range(episodes)
+    ]
+    results: list[EpisodeResult] = []
+    total = len(jobs)
+    if workers == 1:
+        _POLICY_CACHE[str(policy)] = pol
+        for j in jobs:
+            results.append(_job(j))
+            if progress:
+                progress(len(results), total)
+    else:
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as ex:
+            futures = [ex.submit(_job, j) for j in jobs]
+            for fut in futures:
+                results.append(fut.result())
+                if progress:
+                    progress(len(results), total)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(scenario)
+    out.mkdir(parents=True, exist_ok=True)
+    created = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    groups = []
+    for s, p in chosen:
+        groups.append((s, p, [r for r in results if r.scenario == s.name]))
+    pdesc = describe_policy(pol)
+    header = {
+        "created": created,
+        "policy": pdesc,
+        "seed": seed,
+        "episodes": episodes,
+        "config": {s.name: p.model_dump() for s, p in chosen},
+    }
+    summary = {
+        "format": SUMMARY_FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "mela_version": __version__,
+        "created": created,
+        "policy": pdesc,
+        "scenario": scenario,
+        "seed": seed,
+        "episodes": episodes,
+        "scenarios": {s.name: summarise(s, p, rs) for s, p, rs in groups},
+        "files": {"traces": "traces.h5"},
+    }
+    videos: list[Path] = []
+    if video:
+        from melacli.eval.video import render_video
+
+        for s, p in chosen:
+            videos.append(render_video(out / f"{s.name}.mp4", s, p, pol, seed))
+        summary["files"]["videos"] = [v.name for v in videos]
+    traces_path = write_traces(out / "traces.h5", header, groups)
+    summary_path = write_summary(out / "summary.json", summary)
+    return EvalResult(out, summary, summary_path, traces_path, videos)
