@@ -153,8 +153,14 @@ def _torch_load(path: Path, weights_only: bool) -> Any:
 
 
 def resolve_policy_file(path: str | Path) -> Path:
-    """A run folder -> its policy.pt; a file -> itself. Clear errors when missing."""
+    """A run folder -> its policy.pt; a file -> itself; the name of a shipped policy
+    (``fall-recovery``, ``trotting``; :mod:`melacli.policies`) -> its checked package file, unless
+    a folder or file of that name exists. Clear errors when missing."""
+    from melacli import policies
+
     p = Path(path)
+    if policies.is_shipped_name(path) and not p.exists():
+        return policies.shipped_path(str(path))
     if p.is_dir():
         f = p / "policy.pt"
         if not f.exists():

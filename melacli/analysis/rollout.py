@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from melacli.analysis.skills import label_skills, yaw_rate_world
-from melacli.env import layout, robot
+from melacli.env import layout
 from melacli.errors import MelaError
 from melacli.export import SourcePolicy, load_source, single_thread
 
@@ -353,11 +353,6 @@ def collect(
     if traces_file is not None:
         return src, read_traces(traces_file)
     return src, rollout(src, scenario, progress)
-
-
-def action_to_reference(actions: np.ndarray) -> np.ndarray:
-    """Actions in [-1, 1] (..., 12) -> joint references (rad)."""
-    return robot.action_to_reference(np.asarray(actions, np.float64))
 
 
 def default_out_dir(source: SourcePolicy) -> Path:

@@ -72,11 +72,17 @@ def _shares(freq: np.ndarray, psd: np.ndarray, below: float) -> np.ndarray:
         return p[:, freq[1:] < below].sum(axis=1) / tot
 
 
-def compute(traces: Traces, cutoff_hz: float, nperseg: int = 128) -> dict[str, Any]:
-    """Every number the spectrum figure plots, as the nested dict written to ``spectrum.h5``."""
+def compute(
+    traces: Traces, cutoff_hz: float, nperseg: int = 128, action_map: Any = None
+) -> dict[str, Any]:
+    """Every number the spectrum figure plots, as the nested dict written to ``spectrum.h5``.
+
+    ``action_map``: the policy's :class:`~melacli.env.control.ActionMap` (actions -> rad);
+    None is the joint-range mapping."""
     fs = traces.policy_hz
+    to_ref = robot.action_to_reference if action_map is None else action_map.to_reference
     series = {
-        "action": robot.action_to_reference(np.nan_to_num(traces.action, nan=0.0))
+        "action": to_ref(np.nan_to_num(traces.action, nan=0.0))
         if np.isfinite(traces.action).all()
         else traces.action,
         "reference": traces.reference,
@@ -172,6 +178,6 @@ def analyze(
     gait_hz = 1.0 / env_cfg.gait.period_s
     cfg = R.analysis_config("spectrum", src, traces, scenario, traces_file)
     cfg["spectrum"] = {"nperseg": nperseg, "filter_enabled": env_cfg.filter_enabled}
-    data = compute(traces, cutoff, nperseg)
+    data = compute(traces, cutoff, nperseg, action_map=src.action_map)
     out = Path(out_dir or R.default_out_dir(src))
     return write(data, out, cfg, cutoff, gait_hz, plots)

@@ -83,9 +83,14 @@ def pretrain(
 @user_errors
 def cotrain(
     fall_recovery: Annotated[
-        Path | None, typer.Option("--fall-recovery", help="stage-1 fall-recovery run or policy")
-    ] = None,
-    trotting: Annotated[Path | None, typer.Option(help="stage-1 trotting run or policy")] = None,
+        Path,
+        typer.Option(
+            "--fall-recovery", help="stage-1 fall-recovery run or policy (default: the shipped one)"
+        ),
+    ] = Path("fall-recovery"),
+    trotting: Annotated[
+        Path, typer.Option(help="stage-1 trotting run or policy (default: the shipped one)")
+    ] = Path("trotting"),
     architecture: Annotated[
         str | None, typer.Option(help="mela (blend parameters) | moe (blend outputs)")
     ] = None,
@@ -105,8 +110,6 @@ def cotrain(
         if resume is not None:
             res = runner.resume(resume, device, update, expect_stage="cotrain")
         else:
-            if fall_recovery is None or trotting is None:
-                raise MelaError("--fall-recovery and --trotting: both stage-1 runs are needed")
             from melacli.train.runconfig import load_run_config
 
             extra = list(set_ or [])

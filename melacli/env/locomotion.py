@@ -102,6 +102,13 @@ class LocomotionEnv(gym.Env):
         self.init_pose = ""
         self._bad_qacc = 0
 
+    def set_action_map(self, amap: ActionMap) -> None:
+        """Read actions through ``amap`` from now on (e.g. a policy trained with another
+        mapping than this env's config)."""
+        self.action_map = amap
+        self._ref_mid = amap.mid
+        self._ref_half = amap.half
+
     # --- episode ----------------------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

@@ -40,13 +40,12 @@ def load_actions(source: str, steps: int) -> np.ndarray | None:
 
 def scripted_action(env: Any, script: str, rng: np.random.Generator) -> np.ndarray:
     """The action of ``script`` for the env's current state."""
-    from melacli.env import robot
     from melacli.env.poses import NOMINAL
 
     if script == "stand":
-        return robot.reference_to_action(NOMINAL.joints)
+        return env.action_map.to_action(NOMINAL.joints)
     if script == "reference-gait":
-        return robot.reference_to_action(
+        return env.action_map.to_action(
             env.gait.joint_reference(env.phase + env.period / env.gait.period)
         )
     if script == "random":

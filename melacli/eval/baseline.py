@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from melacli.env import robot
 from melacli.env.poses import NOMINAL
 from melacli.eval.metrics import is_upright
 
@@ -96,7 +95,7 @@ class BaselineController:
             q = standup_reference(tau, self.q_start)
             if tau >= STANDUP_KEYFRAMES[-1][0]:
                 self.mode = "trot" if self.trot else "stand"
-            return robot.reference_to_action(q), None
+            return env.action_map.to_action(q), None
         if self.mode == "trot":
             if env.physics.tilt() > math.radians(FALL_TILT_DEG):
                 if self._tilted_since is None:
@@ -108,5 +107,5 @@ class BaselineController:
             else:
                 self._tilted_since = None
             q = env.gait.joint_reference(env.phase + env.period / env.gait.period)
-            return robot.reference_to_action(q), None
-        return robot.reference_to_action(NOMINAL.joints), None
+            return env.action_map.to_action(q), None
+        return env.action_map.to_action(NOMINAL.joints), None

@@ -43,6 +43,9 @@ class TorchPolicy:
         self.arch = str(blob["actor_spec"]["arch"])
         self.n_experts = int(getattr(self.actor, "n_experts", 1)) if self.arch != "expert" else 0
         self.name = str(path)
+        from melacli.export.source import policy_action_map
+
+        self.action_map = policy_action_map(blob)  # what its actions mean (the env adopts it)
 
     def reset(self, env: Any) -> None:
         pass
@@ -83,6 +86,9 @@ class ExportedPolicy:
         n = int((meta or {}).get("n_experts", 0) or 0)
         self.n_experts = n if n > 1 else 0
         self.name = str(path)
+        from melacli.export.source import policy_action_map
+
+        self.action_map = policy_action_map({"meta": meta or {}})
 
     def reset(self, env: Any) -> None:
         pass
@@ -95,7 +101,10 @@ class ExportedPolicy:
         return {"kind": "exported", "task": self.task, "n_experts": self.n_experts}
 
 
-POLICY_HELP = "a run folder, a policy.pt, an exported .onnx/.npz/.jit.pt file, or baseline"
+POLICY_HELP = (
+    "a run folder, a policy.pt, an exported .onnx/.npz/.jit.pt file, baseline, or a shipped "
+    "policy (fall-recovery, trotting)"
+)
 
 
 def load_any_policy(spec: str | Path) -> PolicyFn:
@@ -105,6 +114,10 @@ def load_any_policy(spec: str | Path) -> PolicyFn:
 
         return BaselineController()
     p = Path(spec)
+    from melacli import policies
+
+    if policies.is_shipped_name(spec) and not p.exists():
+        return TorchPolicy(spec)  # a shipped policy, checked against its record
     if not p.exists():
         raise MelaError(f"--policy: '{spec}' not found; give {POLICY_HELP}")
     if p.name.endswith(".jit.pt") or p.suffix in (".onnx", ".npz"):  # melacli.export files

@@ -17,6 +17,7 @@ Output folder (``--out``, default ``evals/<scenario>-<time>``)::
                    interval, every metric's mean/std/min/max/n, and each episode's figures
     traces.h5      per-episode traces (layout below)
     <scenario>.mp4 with --video: the first episode, gate weights beside it for gated policies
+    <scenario>_footfall.png  trotting scenarios: the first episode's footfall diagram (fig. S2B)
 
 Both files are written to a temporary file in the same folder, then moved with os.replace.
 
@@ -58,6 +59,7 @@ from melacli.eval.results import (
 )
 from melacli.eval.rollout import EpisodeResult, run_episode
 from melacli.eval.scenarios import SCENARIOS, select
+from melacli.eval.scenarios.base import Scenario
 
 # --------------------------------------------------------------------------------- the workers
 _POLICY_CACHE: dict[str, PolicyFn] = {}
@@ -90,6 +92,35 @@ class EvalResult:
     summary_path: Path
     traces_path: Path
     videos: list[Path]
+
+
+def write_footfalls(out: Path, groups: list[tuple[Scenario, Any, list]]) -> list[Path]:
+    """``<scenario>_footfall.png`` for each trotting scenario: the feet of its first episode
+    against time (fig. S2B), its gait figures in the title."""
+    from melacli.eval.gait import plot_footfall
+
+    paths = []
+    for s, _, results in groups:
+        if s.task != "trotting" or not results:
+            continue
+        r = min(results, key=lambda x: x.episode)
+        m = r.metrics
+        info = {
+            "diag": f"{m.get('diagonal_corr', float('nan')):.2f}",
+            "anti": f"{m.get('anti_corr', float('nan')):.2f}",
+            "stride": f"{m.get('stride_period_s', float('nan')):.2f}s",
+        }
+        tr = r.trace
+        paths.append(
+            plot_footfall(
+                out / f"{s.name}_footfall.png",
+                tr["foot_contact"],
+                tr["time"],
+                title=f"{s.name} episode {r.episode}",
+                info=info,
+            )
+        )
+    return paths
 
 
 def default_out_dir(scenario: str, root: Path = Path("evals")) -> Path:
@@ -174,6 +205,9 @@ def evaluate(
         for s, p in chosen:
             videos.append(render_video(out / f"{s.name}.mp4", s, p, pol, seed))
         summary["files"]["videos"] = [v.name for v in videos]
+    footfalls = write_footfalls(out, groups)
+    if footfalls:
+        summary["files"]["footfall"] = [f.name for f in footfalls]
     traces_path = write_traces(out / "traces.h5", header, groups)
     summary_path = write_summary(out / "summary.json", summary)
     return EvalResult(out, summary, summary_path, traces_path, videos)

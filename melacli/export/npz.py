@@ -13,21 +13,28 @@ from torch import nn
 from melacli.env import robot
 
 
-def npz_arrays(actor: nn.Module) -> dict[str, np.ndarray]:
+def npz_arrays(
+    actor: nn.Module, action_low: np.ndarray | None = None, action_high: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
     """The raw weights as arrays (row-vector convention: ``h @ W + b``, W is (in, out)).
 
     ``expert_W{i}`` (N, in_i, out_i), ``expert_b{i}`` (N, out_i) for every layer (N = 1 for a
     single expert); ``gate_W{i}`` (in_i, out_i), ``gate_b{i}`` (out_i,) for a gated policy;
     ``expert_input_index`` and ``gate_input_index`` pick the networks' inputs from the
-    observation; ``action_low`` / ``action_high`` (12,) in rad.
+    observation; ``action_low`` / ``action_high`` (12,) in rad: the policy's action bounds
+    (given; by default the robot's joint-range bounds).
     """
     spec = actor.spec
     arrs: dict[str, np.ndarray] = {
         "arch": np.array(spec["arch"]),
         "act_dim": np.array(int(spec["act_dim"])),
         "expert_input_index": np.array(spec["expert_index"], np.int64),
-        "action_low": robot.ACTION_LOW.astype(np.float64),
-        "action_high": robot.ACTION_HIGH.astype(np.float64),
+        "action_low": np.asarray(
+            robot.ACTION_LOW if action_low is None else action_low, np.float64
+        ),
+        "action_high": np.asarray(
+            robot.ACTION_HIGH if action_high is None else action_high, np.float64
+        ),
     }
     with torch.no_grad():
         if spec["arch"] == "expert":
@@ -139,6 +146,8 @@ def npz_equations(arch: str) -> dict[str, str]:
     return eq
 
 
-def _write_npz(actor: nn.Module, path: Path) -> None:
+def _write_npz(
+    actor: nn.Module, path: Path, action_low: np.ndarray, action_high: np.ndarray
+) -> None:
     with open(path, "wb") as f:
-        np.savez(f, **npz_arrays(actor))
+        np.savez(f, **npz_arrays(actor, action_low, action_high))

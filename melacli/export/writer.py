@@ -72,7 +72,8 @@ def export_policy(
         elif fmt == "torchscript":
             _write_torchscript(module, tmp)
         else:
-            _write_npz(src.actor, tmp)
+            amap = src.action_map
+            _write_npz(src.actor, tmp, amap.low, amap.high)
         res = check_parity(tmp, src, obs=obs, n_obs=len(obs), tol=tol, fmt=fmt)
         if not res.ok:
             raise MelaError(_parity_message(dest, res))

@@ -43,11 +43,31 @@ def pretrain(
                 "imitation.samples: the reference fit is for the trotting expert; "
                 "set it to 0 for this stage"
             )
+        import torch
+
         from melacli.train.imitation import fit_actor
 
+        torch.set_num_threads(cfg.train.torch_threads)
         extra["imitation"] = fit_actor(actor, cfg.imitation, cfg.env, cfg.train.seed)
     trainer = Trainer(cfg, actor, run_dir, "pretrain", stage, device=device, extra_meta=extra)
     return trainer.run(report=report)
+
+
+def check_action_map(name: str, path: Path, blob: dict[str, Any], cfg: CotrainConfig) -> None:
+    """Blending experts' parameters only makes sense when their actions mean the same joint
+    references as the co-training env's: raise a one-line error when they do not."""
+    import numpy as np
+
+    from melacli.env.control import ActionMap
+    from melacli.export.source import policy_action_map
+
+    mine, theirs = ActionMap.from_config(cfg.env.action), policy_action_map(blob)
+    if not (np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)):
+        raise MelaError(
+            f"env.action: --{name} {path} was trained with the '{theirs.mapping}' action mapping "
+            f"but this co-training uses '{mine.mapping}'; set env.action to the experts' "
+            "mapping or give experts trained with this one"
+        )
 
 
 def cotrain_actor(
@@ -67,6 +87,7 @@ def cotrain_actor(
         if stage != name:
             raise MelaError(f"--{name}: {path} holds a '{stage}' expert, expected '{name}'")
         sources[name] = (actor, blob)
+        check_action_map(name, path, blob, cfg)
     s = cfg.sac
     exp = sources["fall-recovery"][0].spec["expert_hidden"]
     if list(exp) != list(s.actor_hidden) or list(

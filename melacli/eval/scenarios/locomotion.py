@@ -9,12 +9,16 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from melacli.eval import metrics as em
+from melacli.eval.gait import gait_metrics, heading_drift_deg
 from melacli.eval.scenarios.base import (
     DisturbanceParams,
     LocomotionParams,
     Scenario,
     ScenarioParams,
 )
+
+GAIT_SKIP_S = 1.0
+"""Gait figures skip the first second (the start transient)."""
 
 
 # ------------------------------------------------------------------------- trotting scenarios
@@ -27,6 +31,14 @@ class LocomotionScenario(Scenario):
     def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
         x = 0.0 if env is None else float(env.physics.base_pos()[0])
         return np.array([x + p.lead_m, 0.0])
+
+    def extra_metrics(self, tr: em.Trace, p: ScenarioParams) -> dict[str, float]:
+        """The gait figures of :mod:`melacli.eval.gait` (contact-phase correlations, stride
+        period, duty factor) from the first second on, and the heading drift over the episode."""
+        rows = tr["time"] >= GAIT_SKIP_S
+        out = gait_metrics(tr["foot_contact"][rows], tr["rpy"][rows, 2], tr.dt)
+        out["heading_drift_deg"] = heading_drift_deg(tr["rpy"][:, 2])
+        return out
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """No fall (unless allow_falls) and ends upright (last second), and the mean forward

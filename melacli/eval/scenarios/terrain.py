@@ -160,7 +160,9 @@ class Seesaw(LocomotionScenario):
         return p.start_m + p.length_m / 2 * math.cos(math.radians(p.max_deg))
 
     def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
-        return {"max_x_m": float(tr["base_pos"][:, 0].max()) if len(tr) else float("nan")}
+        return super().extra_metrics(tr, p) | {
+            "max_x_m": float(tr["base_pos"][:, 0].max()) if len(tr) else float("nan")
+        }
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """The trotting rule (no fall, ends upright, mean forward speed >= min_speed_frac of the

@@ -1,0 +1,66 @@
+"""Gait metrics and the footfall diagram (melacli.eval.gait) on hand-made contact patterns."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from melacli.eval.gait import (
+    contact_correlations,
+    gait_metrics,
+    heading_drift_deg,
+    plot_footfall,
+    stride_period,
+)
+
+DT = 0.04
+
+
+def trot(n_periods: int = 6, period_rows: int = 16) -> np.ndarray:
+    """A perfect trot: (FL, HR) down for the first half of each period, (FR, HL) the second."""
+    half = period_rows // 2
+    a = np.tile(np.r_[np.ones(half), np.zeros(half)], n_periods).astype(bool)
+    return np.stack([a, ~a, ~a, a], axis=1)
+
+
+def test_perfect_trot_has_diagonals_in_phase_and_anti_phase() -> None:
+    diag, anti = contact_correlations(trot())
+    assert diag == pytest.approx(1.0)
+    assert anti == pytest.approx(-1.0)
+
+
+def test_pace_is_not_a_trot() -> None:
+    c = trot()
+    pace = np.stack([c[:, 0], c[:, 1], c[:, 0], c[:, 1]], axis=1)  # FL with HL: lateral pairs
+    diag, anti = contact_correlations(pace)
+    assert diag == pytest.approx(-1.0)
+    assert anti == pytest.approx(0.0)  # two cross pairs +1, two -1
+
+
+def test_stride_period_is_the_touchdown_interval() -> None:
+    assert stride_period(trot(period_rows=16), DT) == pytest.approx(16 * DT)
+    assert stride_period(trot(period_rows=14), DT) == pytest.approx(14 * DT)
+    assert math.isnan(stride_period(np.ones((50, 4), bool), DT))  # no touchdown: standing
+
+
+def test_standing_has_no_defined_correlation_and_full_duty() -> None:
+    m = gait_metrics(np.ones((50, 4), bool), np.zeros(50), DT)
+    assert math.isnan(m["diagonal_corr"]) and math.isnan(m["anti_corr"])
+    assert m["duty_factor"] == 1.0
+    assert m["heading_drift_deg"] == 0.0
+
+
+def test_heading_drift_wraps() -> None:
+    assert heading_drift_deg(np.array([0.0, 0.1, math.radians(10)])) == pytest.approx(10.0)
+    y = np.array([math.radians(175), math.radians(-175)])  # crossing +-180: +10 deg
+    assert heading_drift_deg(y) == pytest.approx(10.0)
+
+
+def test_footfall_png_is_written_atomically(tmp_path) -> None:
+    c = trot()
+    t = (np.arange(len(c)) + 1) * DT
+    out = plot_footfall(tmp_path / "flat_footfall.png", c, t, title="flat", info={"diag": "1.00"})
+    assert out.exists() and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["flat_footfall.png"]
