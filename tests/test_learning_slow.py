@@ -46,3 +46,20 @@ def test_quick_fall_recovery_preset_learns_to_stand_up(tmp_path: Path) -> None:
     res = pretrain("fall-recovery", cfg, tmp_path, out=tmp_path / "run")
     actor, _ = load_policy(res.run_dir)
     assert stand_up_rate(actor) >= 0.5
+
+
+@pytest.mark.slow
+def test_quick_trotting_preset_learns_to_trot(tmp_path: Path) -> None:
+    """The quick trotting preset (reference initialisation, then SAC; ~20 min) trots on flat
+    ground: no fall, at least 0.2 m/s forward, diagonal feet in phase."""
+    from melacli.eval.runner import evaluate
+
+    torch.set_num_threads(1)
+    cfg = load_run_config("trotting", "quick")
+    res = pretrain("trotting", cfg, tmp_path, out=tmp_path / "run")
+    flat = evaluate("flat", str(res.run_dir), 4, 1, 0, [], tmp_path / "eval").summary
+    sc = flat["scenarios"]["flat"]
+    assert sc["successes"] >= 3
+    assert sc["metrics"]["falls"]["total"] == 0
+    assert sc["metrics"]["forward_speed_m_s"]["mean"] >= 0.2
+    assert sc["metrics"]["diagonal_corr"]["mean"] >= 0.5

@@ -1,0 +1,74 @@
+"""The policies mela ships: present, matching their records, loadable by name, and they act."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from melacli import policies
+from melacli.checkpoint import load_policy
+from melacli.env.locomotion import LocomotionEnv
+from melacli.errors import MelaError
+from melacli.eval.policies import load_any_policy
+
+
+def test_both_stage1_experts_ship() -> None:
+    assert policies.available() == list(policies.NAMES)
+
+
+@pytest.mark.parametrize("name", policies.NAMES)
+def test_shipped_file_matches_its_record(name: str) -> None:
+    rec = policies.record(name)
+    path = policies.shipped_path(name)
+    assert rec["sha256"] == policies.file_sha256(path)
+    assert rec["command"].startswith("mela pretrain " + name)
+    assert len(rec["commit"]) >= 7
+    assert path.stat().st_size < 1_000_000  # a few hundred kB
+
+
+@pytest.mark.parametrize("name", policies.NAMES)
+def test_shipped_policy_loads_by_name_and_describes_itself(name: str) -> None:
+    actor, blob = load_policy(name)
+    meta = blob["meta"]
+    assert meta["stage"] == name and meta["task"] == name
+    assert meta["action"]["kind"] == "stance-box"
+    assert blob["config"]["env"]["action"]["mapping"] == "stance-box"
+    assert load_any_policy(name).action_map.mapping == "stance-box"
+
+
+@pytest.mark.parametrize(("name", "pose"), [("trotting", "gait"), ("fall-recovery", "stand")])
+def test_shipped_policy_stays_upright_in_a_short_rollout(name: str, pose: str) -> None:
+    pol = load_any_policy(name)
+    env = LocomotionEnv(name, {"episode_s": 3.0})
+    env.mask = np.ones_like(env.mask)
+    env.set_action_map(pol.action_map)
+    obs, _ = env.reset(seed=7, options={"pose": pose, "yaw": 0.0})
+    x0 = env.physics.base_pos()[0]
+    for _ in range(env.max_steps):
+        a, _ = pol.act(obs, env)
+        obs, _, term, trunc, _ = env.step(a)
+        assert not term
+        if trunc:
+            break
+    assert env.physics.tilt() < np.radians(30) and env.physics.base_height() > 0.38
+    if name == "trotting":
+        assert env.physics.base_pos()[0] - x0 > 0.3  # 3 s at >= 0.1 m/s forward (yaw 0)
+
+
+def test_a_tampered_shipped_file_is_refused(tmp_path: Path, monkeypatch) -> None:
+    for f in ("trotting.pt", "trotting.json"):
+        shutil.copy(policies.POLICY_DIR / f, tmp_path / f)
+    data = bytearray((tmp_path / "trotting.pt").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (tmp_path / "trotting.pt").write_bytes(bytes(data))
+    monkeypatch.setattr(policies, "POLICY_DIR", tmp_path)
+    with pytest.raises(MelaError, match="does not match its record"):
+        policies.shipped_path("trotting")
+
+
+def test_unknown_shipped_name_lists_the_choices() -> None:
+    with pytest.raises(MelaError, match="choose one of fall-recovery, trotting"):
+        policies.shipped_path("galloping")
