@@ -60,11 +60,13 @@ def test_upgrade_gives_old_configs_their_old_meaning() -> None:
     up = upgrade_env_dict(old)
     assert up["action"] == {"mapping": "joint-range"}
     assert up["termination_contact"] == "non-foot"
+    assert up["trot_heading"] == "current"
     assert up["gait"] == {"period_s": 0.6, "stride_gain": 1.0}
     assert old == {"task": "trotting", "gait": {"period_s": 0.6}}  # not modified
     new = {
         "action": {"mapping": "stance-box"},
         "termination_contact": "trunk",
+        "trot_heading": "initial",
         "gait": {"stride_gain": 1.7},
     }
     assert upgrade_env_dict(new) == new
@@ -111,3 +113,25 @@ def test_lying_on_the_back_ends_a_trotting_episode_in_both_modes(mode: str) -> N
         if terminated:
             break
     assert terminated and trunk
+
+
+@pytest.mark.parametrize("heading", ["initial", "current"])
+def test_trot_velocity_target_follows_the_chosen_heading(heading: str) -> None:
+    """Turn the robot by 30 deg after reset: the desired velocity keeps the reset heading
+    (initial) or turns with the robot (current)."""
+    from melacli.env.poses import place
+
+    env = LocomotionEnv("trotting", {"trot_heading": heading, "init_joint_noise": 0.0})
+    env.reset(seed=0, options={"yaw": 0.0})
+    place(env.physics, env.physics.joint_pos(), 0.0, 0.0, np.radians(30))
+    import mujoco
+
+    mujoco.mj_forward(env.model, env.physics.data)
+    v = env.desired_velocity()
+    yaw = 0.0 if heading == "initial" else np.radians(30)
+    np.testing.assert_allclose(v, [0.3 * np.cos(yaw), 0.3 * np.sin(yaw), 0.0], atol=1e-9)
+    env.yaw0 = 1.0
+    st = env.get_state()
+    env.yaw0 = 0.0
+    env.set_state(st)
+    assert env.yaw0 == 1.0  # part of the exact-resume state

@@ -36,6 +36,7 @@ class RewardWeights(StrictModel):
 
 ActionMapping = Literal["stance-box", "joint-range"]
 ContactTermination = Literal["non-foot", "trunk"]
+TrotHeading = Literal["initial", "current"]
 
 
 class ActionConfig(StrictModel):
@@ -95,6 +96,11 @@ class EnvConfig(StrictModel):
     episode_s: float = Field(10.0, gt=0, le=600, description="time limit of an episode (s)")
     target_height: float = Field(0.48, gt=0.1, le=0.8, description="desired trunk height (m)")
     goal_radius: float = Field(6.0, ge=0, le=50, description="goal drawn within this radius (m)")
+    trot_heading: TrotHeading = Field(
+        "initial",
+        description="trotting's desired world velocity points along the heading at reset "
+        "(initial: turning away costs velocity reward) or the current heading (current)",
+    )
     goal_speed: float = Field(0.3, ge=0, le=2, description="desired speed toward the goal (m/s)")
     goal_reached: float = Field(0.3, ge=0, description="within this distance speed target is 0 (m)")
     init_joint_noise: float = Field(
@@ -120,6 +126,7 @@ def upgrade_env_dict(env: dict[str, Any]) -> dict[str, Any]:
     out = dict(env)
     out.setdefault("action", {"mapping": "joint-range"})
     out.setdefault("termination_contact", "non-foot")
+    out.setdefault("trot_heading", "current")
     gait = dict(out.get("gait") or {})
     gait.setdefault("stride_gain", 1.0)
     out["gait"] = gait

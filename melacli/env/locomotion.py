@@ -98,6 +98,8 @@ class LocomotionEnv(gym.Env):
         self.t = 0.0
         self.steps = 0
         self.phase0 = 0.0
+        self.yaw0 = 0.0
+        self._trot_initial_heading = self.cfg.trot_heading == "initial"
         self.goal = np.zeros(2)
         self.init_pose = ""
         self._bad_qacc = 0
@@ -133,6 +135,7 @@ class LocomotionEnv(gym.Env):
             if mode == "fall":
                 mode = poses.FALL_POSES[int(rng.integers(len(poses.FALL_POSES)))].name
         yaw = float(opts.get("yaw", rng.uniform(-np.pi, np.pi)))
+        self.yaw0 = yaw
         noise = self.cfg.init_joint_noise
         self.phase0 = float(opts.get("phase", rng.random()))
         if mode == "gait":
@@ -237,7 +240,8 @@ class LocomotionEnv(gym.Env):
                 return np.zeros(3)
             return np.array([*(self.cfg.goal_speed * delta / dist), 0.0])
         if self.spec_task.uses_gait:
-            yaw, v = p.yaw(), self.cfg.gait.forward_speed
+            yaw = self.yaw0 if self._trot_initial_heading else p.yaw()
+            v = self.cfg.gait.forward_speed
             return np.array([math.cos(yaw) * v, math.sin(yaw) * v, 0.0])
         return np.zeros(3)
 
@@ -294,6 +298,7 @@ class LocomotionEnv(gym.Env):
             "t": self.t,
             "steps": self.steps,
             "phase0": self.phase0,
+            "yaw0": self.yaw0,
             "goal": self.goal.copy(),
             "init_pose": self.init_pose,
             "rng": self.np_random.bit_generator.state,
@@ -309,6 +314,7 @@ class LocomotionEnv(gym.Env):
         self.t = float(state["t"])
         self.steps = int(state["steps"])
         self.phase0 = float(state["phase0"])
+        self.yaw0 = float(state.get("yaw0", 0.0))
         self.goal = np.array(state["goal"])
         self.init_pose = str(state["init_pose"])
         self.np_random.bit_generator.state = state["rng"]
