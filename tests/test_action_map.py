@@ -34,8 +34,15 @@ def test_stance_box_is_centred_on_the_stance_and_cut_to_the_joint_bounds() -> No
     np.testing.assert_allclose(amap.to_action(amap.to_reference(a)), a, atol=1e-12)
 
 
-def test_default_box_lies_inside_the_joint_bounds() -> None:
+def test_default_mapping_is_the_joint_range() -> None:
     amap = ActionMap.from_config(None)
+    assert amap.mapping == "joint-range"
+    np.testing.assert_allclose(amap.low, robot.ACTION_LOW)
+    np.testing.assert_allclose(amap.high, robot.ACTION_HIGH)
+
+
+def test_default_box_lies_inside_the_joint_bounds() -> None:
+    amap = ActionMap.from_config({"mapping": "stance-box"})
     assert amap.mapping == "stance-box"
     assert np.all(amap.low >= robot.ACTION_LOW) and np.all(amap.high <= robot.ACTION_HIGH)
     assert np.all(amap.high > amap.low)
@@ -46,8 +53,11 @@ def test_box_half_width_must_be_positive() -> None:
         ActionConfig(box_rad=(0.0, 0.5, 0.5))
 
 
-def test_zero_action_holds_the_stance_in_the_default_env() -> None:
-    env = LocomotionEnv("fall-recovery", {"init_joint_noise": 0.0, "episode_s": 2.0})
+def test_zero_action_holds_the_stance_in_a_stance_box_env() -> None:
+    env = LocomotionEnv(
+        "fall-recovery",
+        {"init_joint_noise": 0.0, "episode_s": 2.0, "action": {"mapping": "stance-box"}},
+    )
     env.reset(seed=0, options={"pose": "stand", "yaw": 0.0})
     for _ in range(50):
         env.step(np.zeros(12, np.float32))

@@ -34,9 +34,9 @@ def test_shipped_policy_loads_by_name_and_describes_itself(name: str) -> None:
     actor, blob = load_policy(name)
     meta = blob["meta"]
     assert meta["stage"] == name and meta["task"] == name
-    assert meta["action"]["kind"] == "stance-box"
-    assert blob["config"]["env"]["action"]["mapping"] == "stance-box"
-    assert load_any_policy(name).action_map.mapping == "stance-box"
+    assert meta["action"]["kind"] == "joint-range"
+    assert blob["config"]["env"]["action"]["mapping"] == "joint-range"
+    assert load_any_policy(name).action_map.mapping == "joint-range"
 
 
 @pytest.mark.parametrize(("name", "pose"), [("trotting", "gait"), ("fall-recovery", "stand")])

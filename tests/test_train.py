@@ -91,8 +91,8 @@ def test_pretrain_run_folder_holds_every_artifact() -> None:
     act = meta["action"]
     assert act["dim"] == layout.ACT_DIM
     assert act["joints"] == list(robot.JOINT_NAMES)
-    amap = ActionMap.from_config(None)  # the run used the default mapping (stance box)
-    assert act["kind"] == "stance-box"
+    amap = ActionMap.from_config(None)  # the run used the default mapping (joint range)
+    assert act["kind"] == "joint-range"
     np.testing.assert_array_equal(act["low_rad"], amap.low)
     np.testing.assert_array_equal(act["high_rad"], amap.high)
     spec = meta["actor"]

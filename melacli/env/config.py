@@ -42,14 +42,15 @@ TrotHeading = Literal["initial", "current"]
 class ActionConfig(StrictModel):
     """What an action in [-1, 1]^12 means: ``q_ref = low + (a + 1) / 2 * (high - low)`` (rad).
 
-    ``stance-box`` (default): a box of half-widths ``box_rad`` (hip roll, hip pitch, knee)
-    around the nominal stance (hip pitch -0.8, knee 1.6), cut to the joint bounds, so a = 0 is
-    the stance. ``joint-range`` (the paper read literally, ``a = q_bar * a_hat``): the authors'
-    logged per-joint bounds, so a = 0 is mid-range (hip pitch -1.22, knee 1.75). Every expert
-    of one MELA policy must share one mapping.
+    ``joint-range`` (default; the paper's ``a = q_bar * a_hat``): the authors' logged per-joint
+    bounds, so a = 0 is mid-range (hip pitch -1.22, knee 1.75). ``stance-box``: a box of
+    half-widths ``box_rad`` (hip roll, hip pitch, knee) around the nominal stance (hip pitch
+    -0.8, knee 1.6), cut to the joint bounds, so a = 0 is the stance; the fall-recovery expert
+    saturated at its bounds (0/9 stand-ups after 150k samples; see CHANGELOG). Every expert of
+    one MELA policy must share one mapping.
     """
 
-    mapping: ActionMapping = Field("stance-box", description="stance-box | joint-range")
+    mapping: ActionMapping = Field("joint-range", description="joint-range | stance-box")
     box_rad: tuple[float, float, float] = Field(
         (0.45, 0.9, 0.9),
         description="stance-box half-widths (hip roll, hip pitch, knee) in rad",
