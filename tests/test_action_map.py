@@ -22,12 +22,12 @@ def test_joint_range_map_is_the_robot_map() -> None:
 
 
 def test_stance_box_is_centred_on_the_stance_and_cut_to_the_joint_bounds() -> None:
-    amap = ActionMap.from_config(ActionConfig(box_rad=(0.3, 0.6, 0.6)))
+    amap = ActionMap.from_config(ActionConfig(mapping="stance-box", box_rad=(0.3, 0.6, 0.6)))
     # hand-computed: hip roll 0 +- 0.3, hip pitch -0.8 +- 0.6, knee 1.6 +- 0.6 (all inside)
     np.testing.assert_allclose(amap.low[:3], [-0.3, -1.4, 1.0])
     np.testing.assert_allclose(amap.high[:3], [0.3, -0.2, 2.2])
     np.testing.assert_allclose(amap.to_reference(np.zeros(12)), robot.STANCE, atol=1e-12)
-    wide = ActionMap.from_config(ActionConfig(box_rad=(3.0, 3.0, 3.0)))
+    wide = ActionMap.from_config(ActionConfig(mapping="stance-box", box_rad=(3.0, 3.0, 3.0)))
     np.testing.assert_allclose(wide.low, robot.ACTION_LOW)
     np.testing.assert_allclose(wide.high, robot.ACTION_HIGH)
     a = np.random.default_rng(0).uniform(-1, 1, 12)
