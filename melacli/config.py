@@ -10,10 +10,11 @@ plain string.
 from __future__ import annotations
 
 import tomllib
+import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
 from melacli.errors import MelaError
 from melacli.paths import presets_dir
@@ -22,9 +23,36 @@ M = TypeVar("M", bound=BaseModel)
 
 
 class StrictModel(BaseModel):
-    """Base of every config model: unknown keys are errors, assignments are validated."""
+    """Base of every config model: unknown keys are errors, assignments are validated, numbers
+    must be finite (NaN and infinities are rejected) and ``true``/``false`` is not a number."""
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+    model_config = ConfigDict(
+        extra="forbid", validate_assignment=True, frozen=False, allow_inf_nan=False
+    )
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_as_number(cls, v: Any, info: ValidationInfo) -> Any:
+        """pydantic's lax mode reads ``true`` as 1.0 for a float field: refuse it."""
+        if info.field_name is None or not _holds_bool(v):
+            return v
+        field = cls.model_fields.get(info.field_name)
+        if field is not None and not _mentions_bool(field.annotation):
+            raise ValueError("expected a number, not true/false")
+        return v
+
+
+def _holds_bool(v: Any) -> bool:
+    if isinstance(v, bool):
+        return True
+    return isinstance(v, list | tuple) and any(_holds_bool(x) for x in v)
+
+
+def _mentions_bool(ann: Any) -> bool:
+    """Whether a type annotation admits a bool anywhere (bool, bool | None, Any, ...)."""
+    if ann is bool or ann is Any:
+        return True
+    return any(_mentions_bool(a) for a in typing.get_args(ann))
 
 
 def format_validation_error(err: ValidationError, prefix: str = "") -> str:
@@ -37,6 +65,10 @@ def format_validation_error(err: ValidationError, prefix: str = "") -> str:
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
             msg = "unknown key (check the spelling; `mela presets show` lists valid keys)"
+        elif e["type"] == "finite_number":
+            msg = f"{e.get('input')!r} is not a finite number (give a finite value)"
+        elif msg.startswith("Value error, "):
+            msg = msg[len("Value error, ") :]
         lines.append(f"{loc}: {msg}")
     return "\n".join(lines)
 
@@ -120,6 +152,8 @@ def read_toml(path: Path) -> dict[str, Any]:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise MelaError(f"{path}: invalid TOML ({e})") from None
+    except UnicodeDecodeError:
+        raise MelaError(f"{path}: is not UTF-8 text (TOML files must be UTF-8)") from None
     except OSError as e:
         raise MelaError(f"{path}: cannot read ({e.strerror})") from None
 
@@ -139,6 +173,11 @@ def build_config(
     if preset is not None:
         path = resolve_preset(preset, stage)
         raw = read_toml(path)
+        if not raw:
+            raise MelaError(
+                f"preset: {path} is empty; write the settings it should change (an empty "
+                "preset is almost always a mistake; use --preset paper for the defaults)"
+            )
         raw.pop("description", None)
         data = deep_merge(data, raw)
     data = apply_overrides(data, overrides or [])

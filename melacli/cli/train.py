@@ -11,7 +11,7 @@ import typer
 
 from melacli.cli.console import console
 from melacli.cli.support import SetOpt, user_errors
-from melacli.errors import MelaError
+from melacli.errors import EXIT_INTERRUPTED, MelaError
 
 PresetOpt = Annotated[
     str, typer.Option("--preset", help="preset name (see `mela presets list`) or .toml")
@@ -49,6 +49,8 @@ def _finish(res: Any, stage: str) -> None:
             f"success {ev.get('eval/success', float('nan')):.0%}"
         )
     console.print(f"run folder: {res.run_dir}")
+    if res.interrupted:  # a script must not take a partial run for a finished one
+        raise typer.Exit(EXIT_INTERRUPTED)
 
 
 @user_errors

@@ -13,15 +13,22 @@ workers: env ``i`` is the same ``LocomotionEnv`` with the same seed (worker ``w`
 env ``k`` is seeded ``seed + k``), stepped by the same code. ``get_state``/``set_state`` give
 the same snapshot layout as ``VectorEnv``, so checkpoints move between the two.
 
-Workers ignore SIGINT and SIGTERM (the trainer saves on them, which needs the workers' env
-states) and exit when the parent closes their pipe or dies.
+Workers ignore SIGINT and, while their parent lives, SIGTERM (the trainer saves on them, which
+needs the workers' env states); they exit when the parent closes their pipe or dies. The parent
+has one shutdown path, :meth:`ProcVectorEnv.close` (ask, wait 5 s, kill), which also runs at
+interpreter exit, before multiprocessing's own exit handler would wait forever on a worker that
+ignores its SIGTERM.
 """
 
 from __future__ import annotations
 
+import atexit
+import functools
 import multiprocessing as mp
+import os
 import signal
 import traceback
+import weakref
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -36,7 +43,13 @@ from melacli.errors import MelaError
 def _worker(conn: Connection, task: str, config: dict[str, Any], n_envs: int, seed: int) -> None:
     """Worker loop: build a ``VectorEnv`` of ``n_envs`` and answer ``(command, payload)``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    parent = os.getppid()
+
+    def on_term(signum: int, frame: Any) -> None:
+        if os.getppid() != parent:  # orphaned: nobody will ask us to close
+            os._exit(0)
+
+    signal.signal(signal.SIGTERM, on_term)
     from melacli.env.vector import VectorEnv
 
     venv = None
@@ -78,6 +91,12 @@ def _worker(conn: Connection, task: str, config: dict[str, Any], n_envs: int, se
         if venv is not None:
             venv.close()
         conn.close()
+
+
+def _close_at_exit(ref: weakref.ref) -> None:
+    venv = ref()
+    if venv is not None:
+        venv.close()
 
 
 def _concat_infos(parts: list[dict[str, Any]]) -> dict[str, Any]:
@@ -132,6 +151,9 @@ class ProcVectorEnv(BatchEnv):
         self._conns: list[Connection] = []
         self._procs: list[Any] = []
         self._closed = False
+        # at exit, close before multiprocessing joins the workers (atexit runs last-in first)
+        self._atexit = functools.partial(_close_at_exit, weakref.ref(self))
+        atexit.register(self._atexit)
         cfg_dict = cfg.model_dump(mode="json")
         for start, size in zip(self._starts, self._sizes):
             parent, child = ctx.Pipe()
@@ -257,6 +279,7 @@ class ProcVectorEnv(BatchEnv):
         if self._closed:
             return
         self._closed = True
+        atexit.unregister(self._atexit)
         for conn in self._conns:
             try:
                 conn.send(("close", None))

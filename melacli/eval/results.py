@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -86,10 +85,6 @@ def summarise(scenario: Scenario, params: ScenarioParams, results: list[EpisodeR
 
 
 # -------------------------------------------------------------------------------------- files
-def _tmp(path: Path) -> Path:
-    return path.with_name(f".{path.name}.tmp{os.getpid()}")
-
-
 def write_summary(path: Path, summary: dict[str, Any]) -> Path:
     """Write summary.json atomically."""
     from melacli.checkpoint import atomic_write_json
@@ -99,50 +94,50 @@ def write_summary(path: Path, summary: dict[str, Any]) -> Path:
 
 
 def write_traces(path: Path, header: dict[str, Any], groups: list[tuple[Scenario, Any, list]]):
-    """Write traces.h5 (layout in the module docstring) to a temp file, then os.replace."""
+    """Write traces.h5 (layout in the module docstring): built in memory, then written through a
+    temp file and os.replace (HDF5 writing to a failing disk crashes; Python's write errors)."""
+    import io
+
     import h5py
 
+    from melacli.checkpoint import atomic_write_bytes
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp(path)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = TRACES_FORMAT
-            f.attrs["schema_version"] = SCHEMA_VERSION
-            f.attrs["mela_version"] = __version__
-            f.attrs["created"] = header["created"]
-            f.attrs["policy"] = json.dumps(header["policy"])
-            f.attrs["seed"] = int(header["seed"])
-            f.attrs["episodes"] = int(header["episodes"])
-            f.attrs["config"] = json.dumps(_clean(header["config"]))
-            f.attrs["fields"] = json.dumps({k: list(v) for k, v in em.TRACE_FIELDS.items()})
-            for scen, params, results in groups:
-                g = f.create_group(scen.name)
-                g.attrs["task"] = scen.task
-                g.attrs["description"] = scen.description
-                g.attrs["params"] = json.dumps(_clean(params.model_dump()))
-                g.attrs["success_rule"] = scen.success_rule
-                for r in results:
-                    e = g.create_group(f"episode_{r.episode:04d}")
-                    e.attrs["episode"] = r.episode
-                    e.attrs["seed"] = r.seed
-                    e.attrs["init_pose"] = str(r.trace.info.get("init_pose", ""))
-                    e.attrs["start_upright"] = bool(r.trace.info.get("start_upright", True))
-                    e.attrs["success"] = r.success
-                    e.attrs["diverged"] = r.diverged
-                    t_d = r.metrics.get("disturbance_s")
-                    e.attrs["disturbance_s"] = float("nan") if t_d is None else float(t_d)
-                    e.attrs["metrics"] = json.dumps(_clean(r.metrics))
-                    for k, a in r.trace.data.items():
-                        ds = e.create_dataset(k, data=a, compression="gzip", compression_opts=4)
-                        shape, meaning = em.TRACE_FIELDS[k]
-                        ds.attrs["shape"] = shape
-                        ds.attrs["meaning"] = meaning
-                    rt = e.create_group("reward_terms")
-                    for k, a in r.trace.reward_terms.items():
-                        rt.create_dataset(k, data=a)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
+        f.attrs["format"] = TRACES_FORMAT
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["mela_version"] = __version__
+        f.attrs["created"] = header["created"]
+        f.attrs["policy"] = json.dumps(header["policy"])
+        f.attrs["seed"] = int(header["seed"])
+        f.attrs["episodes"] = int(header["episodes"])
+        f.attrs["config"] = json.dumps(_clean(header["config"]))
+        f.attrs["fields"] = json.dumps({k: list(v) for k, v in em.TRACE_FIELDS.items()})
+        for scen, params, results in groups:
+            g = f.create_group(scen.name)
+            g.attrs["task"] = scen.task
+            g.attrs["description"] = scen.description
+            g.attrs["params"] = json.dumps(_clean(params.model_dump()))
+            g.attrs["success_rule"] = scen.success_rule
+            for r in results:
+                e = g.create_group(f"episode_{r.episode:04d}")
+                e.attrs["episode"] = r.episode
+                e.attrs["seed"] = r.seed
+                e.attrs["init_pose"] = str(r.trace.info.get("init_pose", ""))
+                e.attrs["start_upright"] = bool(r.trace.info.get("start_upright", True))
+                e.attrs["success"] = r.success
+                e.attrs["diverged"] = r.diverged
+                t_d = r.metrics.get("disturbance_s")
+                e.attrs["disturbance_s"] = float("nan") if t_d is None else float(t_d)
+                e.attrs["metrics"] = json.dumps(_clean(r.metrics))
+                for k, a in r.trace.data.items():
+                    ds = e.create_dataset(k, data=a, compression="gzip", compression_opts=4)
+                    shape, meaning = em.TRACE_FIELDS[k]
+                    ds.attrs["shape"] = shape
+                    ds.attrs["meaning"] = meaning
+                rt = e.create_group("reward_terms")
+                for k, a in r.trace.reward_terms.items():
+                    rt.create_dataset(k, data=a)
+    atomic_write_bytes(path, buf.getvalue())
     return path

@@ -146,10 +146,13 @@ def run_episode(
         policy.reset(env)
         rec = _Recorder(env)
         frames = [env.render()] if render else []
-        diverged = False
+        diverged = nonfinite = False
         while True:
             scenario.hook(env, env.t, params, state)
             action, gate = policy.act(obs, env)
+            if not np.isfinite(action).all():  # MuJoCo would zero it and the pose might count
+                nonfinite = True
+                break
             obs, reward, term, trunc, info = env.step(action)
             if info.get("diverged"):
                 diverged = True
@@ -179,8 +182,9 @@ def run_episode(
     t_d = scenario.disturbance_time(tr, params)
     metrics = em.episode_metrics(tr, t_d, scenario.tracks_target, scenario.task != "fall-recovery")
     metrics |= scenario.extra_metrics(tr, params)
-    ok = (not diverged) and len(tr) > 0 and scenario.success(tr, params)
+    ok = (not diverged) and (not nonfinite) and len(tr) > 0 and scenario.success(tr, params)
     metrics["diverged"] = diverged
+    metrics["nonfinite_action"] = nonfinite
     return EpisodeResult(scenario.name, episode, env_seed, bool(ok), diverged, metrics, tr, frames)
 
 

@@ -20,6 +20,9 @@ Output folder (``--out``, default ``evals/<scenario>-<time>``)::
     <scenario>_footfall.png  trotting scenarios: the first episode's footfall diagram (fig. S2B)
 
 Both files are written to a temporary file in the same folder, then moved with os.replace.
+The folder is made and checked before the first episode; each finished episode is written at
+once to ``partial/<scenario>_episode_NNNN.h5`` (removed once ``traces.h5`` holds them all), so
+a killed worker or a failed final write loses no finished episode.
 
 traces.h5 layout (schema version 1)::
 
@@ -40,14 +43,17 @@ traces.h5 layout (schema version 1)::
 from __future__ import annotations
 
 import multiprocessing as mp
+import shutil
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from melacli import __version__
+from melacli.checkpoint import prepare_output_dir
 from melacli.errors import MelaError
 from melacli.eval.policies import PolicyFn, describe_policy, load_any_policy
 from melacli.eval.results import (
@@ -151,6 +157,18 @@ def evaluate(
         raise MelaError(f"--workers: {workers} must be at least 1")
     chosen = select(scenario, overrides)
     pol = load_any_policy(policy)  # errors early, in this process
+    out = Path(out_dir) if out_dir is not None else default_out_dir(scenario)
+    prepare_output_dir(out, "--out")  # before the episodes: a bad folder loses nothing
+    partial = out / "partial"
+    pdesc = describe_policy(pol)
+    params_of = {s.name: (s, p) for s, p in chosen}
+
+    def keep(r: EpisodeResult) -> None:
+        """Each finished episode is written at once (kept if a worker is killed later)."""
+        s, p = params_of[r.scenario]
+        head = {"created": "", "policy": pdesc, "seed": seed, "episodes": 1, "config": {}}
+        write_traces(partial / f"{r.scenario}_episode_{r.episode:04d}.h5", head, [(s, p, [r])])
+
     jobs = [
         (s.name, p.model_dump(), str(policy), int(seed), i)
         for s, p in chosen
@@ -162,23 +180,30 @@ def evaluate(
         _POLICY_CACHE[str(policy)] = pol
         for j in jobs:
             results.append(_job(j))
+            keep(results[-1])
             if progress:
                 progress(len(results), total)
     else:
         ctx = mp.get_context("spawn")
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as ex:
             futures = [ex.submit(_job, j) for j in jobs]
-            for fut in futures:
-                results.append(fut.result())
-                if progress:
-                    progress(len(results), total)
-    out = Path(out_dir) if out_dir is not None else default_out_dir(scenario)
-    out.mkdir(parents=True, exist_ok=True)
+            try:
+                for fut in as_completed(futures):
+                    results.append(fut.result())
+                    keep(results[-1])
+                    if progress:
+                        progress(len(results), total)
+            except BrokenProcessPool:
+                raise MelaError(
+                    f"--workers: an eval worker died (killed or out of memory) after "
+                    f"{len(results)} of {total} episodes; the finished ones are in {partial}",
+                    exit_code=1,
+                ) from None
+        results.sort(key=lambda r: (r.scenario, r.episode))
     created = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     groups = []
     for s, p in chosen:
         groups.append((s, p, [r for r in results if r.scenario == s.name]))
-    pdesc = describe_policy(pol)
     header = {
         "created": created,
         "policy": pdesc,
@@ -210,4 +235,5 @@ def evaluate(
         summary["files"]["footfall"] = [f.name for f in footfalls]
     traces_path = write_traces(out / "traces.h5", header, groups)
     summary_path = write_summary(out / "summary.json", summary)
+    shutil.rmtree(partial, ignore_errors=True)  # all in traces.h5 now
     return EvalResult(out, summary, summary_path, traces_path, videos)

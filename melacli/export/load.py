@@ -85,7 +85,7 @@ class ExportedPolicy:
         x = np.asarray(obs, np.float32)
         single = x.ndim == 1
         a, g = self._run(np.atleast_2d(x))
-        a = np.asarray(a, np.float64)
+        a = np.clip(np.asarray(a, np.float64), -1.0, 1.0)  # exports made before the clamp
         g = None if g is None else np.asarray(g, np.float64)
         if single:
             return a[0], (None if g is None else g[0])
@@ -143,6 +143,14 @@ def load_exported(path: str | Path, fmt: str | None = None) -> ExportedPolicy:
     fmt = fmt or detect_format(p)
     side = sidecar_path(p)
     meta = read_json(side) if side.exists() and fmt != "torch" else {}
+    if meta.get("sha256"):
+        from melacli.export.sidecar import _sha256
+
+        if _sha256(p) != meta["sha256"]:
+            raise MelaError(
+                f"{p}: does not match the sha256 in {side.name}; the file changed or is damaged "
+                "since it was exported (export it again)"
+            )
     try:
         return ExportedPolicy(p, fmt, meta)
     except MelaError:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import warnings
 from pathlib import Path
 
@@ -17,13 +18,15 @@ def _write_onnx(module: DeterministicPolicy, path: Path) -> None:
     axes = {name: {0: "batch"} for name in ["obs", *outs]}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # legacy-exporter deprecation and tracer notes
+        buf = io.BytesIO()  # serialised here, written by Python: a failed write is an OSError
         torch.onnx.export(
             module,
             (example,),
-            str(path),
+            buf,
             input_names=["obs"],
             output_names=outs,
             dynamic_axes=axes,
             opset_version=ONNX_OPSET,
             dynamo=False,
         )
+    Path(path).write_bytes(buf.getvalue())

@@ -86,7 +86,7 @@ class DeterministicPolicy(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         out = self.actor(obs)
-        action = torch.tanh(out.mean)
+        action = torch.tanh(out.mean).clamp(-1.0, 1.0)  # ONNX's tanh can round past 1
         if self.with_gate:
             return action, out.gate
         return action

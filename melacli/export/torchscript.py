@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import warnings
 from pathlib import Path
 
@@ -15,4 +16,6 @@ def _write_torchscript(module: DeterministicPolicy, path: Path) -> None:
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # tracer notes on shape-derived constants
         traced = torch.jit.trace(module, (example,), check_trace=False)
-    traced.save(str(path))
+    buf = io.BytesIO()  # serialised here, written by Python: a failed write is an OSError
+    torch.jit.save(traced, buf)
+    Path(path).write_bytes(buf.getvalue())

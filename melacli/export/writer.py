@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from melacli.checkpoint import atomic_write_json
+from melacli.checkpoint import atomic_write_json, prepare_output_dir, write_failed
 from melacli.errors import MelaError
 from melacli.export.formats import (
     FORMATS,
@@ -59,7 +59,9 @@ def export_policy(
     if with_gate and not src.gated:
         raise MelaError("--with-gate: needs a gated policy (mela or moe); this one is an expert")
     dest = Path(out) if out is not None else default_out(src, fmt)
-    dest.parent.mkdir(parents=True, exist_ok=True)
+    if dest.is_dir():
+        raise MelaError(f"--out: {dest} is a folder; give the file to write (e.g. {dest}/policy)")
+    prepare_output_dir(dest.parent, "--out")
     if obs is None:
         obs = rollout_observations(src, n_obs, seed, progress=progress)
     module = DeterministicPolicy(src.actor, with_gate=with_gate).eval()
@@ -74,6 +76,10 @@ def export_policy(
         else:
             amap = src.action_map
             _write_npz(src.actor, tmp, amap.low, amap.high)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise write_failed(dest, e) from None
+    try:
         res = check_parity(tmp, src, obs=obs, n_obs=len(obs), tol=tol, fmt=fmt)
         if not res.ok:
             raise MelaError(_parity_message(dest, res))

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 from typing import Any
 
-from melacli.checkpoint import atomic_write_bytes
+from melacli.checkpoint import atomic_write_bytes, write_failed
 
 
 class MetricsWriter:
@@ -16,12 +17,20 @@ class MetricsWriter:
     Namespaced names (cleanrl style): ``loss/critic``, ``reward/base_pose``, ``eval/success``.
     """
 
-    def __init__(self, run_dir: Path, columns: list[str], resume: bool = False) -> None:
+    def __init__(
+        self, run_dir: Path, columns: list[str], resume: bool = False, upto: int | None = None
+    ) -> None:
+        """``resume``: keep the rows there; ``upto``: only those up to this many samples (the
+        checkpoint's), so rows logged after it, before a kill, are not doubled on resume."""
         self.path = Path(run_dir) / "metrics.csv"
         self.columns = columns
-        if not resume or not self.path.exists():
-            with open(self.path, "w", newline="") as f:
-                csv.writer(f).writerow(columns)
+        try:
+            if not resume or not self.path.exists():
+                atomic_write_bytes(self.path, _csv_text([columns]))
+            elif upto is not None:
+                self._cut(upto)
+        except OSError as e:
+            raise write_failed(self.path, e) from None
         self._tb = None
         try:  # optional
             from torch.utils.tensorboard import SummaryWriter
@@ -30,9 +39,26 @@ class MetricsWriter:
         except Exception:
             self._tb = None
 
+    def _cut(self, upto: int) -> None:
+        with open(self.path, newline="") as f:
+            rows = list(csv.reader(f))
+        if not rows:
+            rows = [self.columns]
+        i = rows[0].index("samples") if "samples" in rows[0] else 0
+        keep = [rows[0]]
+        for r in rows[1:]:
+            n = _int(r[i]) if len(r) > i else None
+            if n is not None and n <= upto:
+                keep.append(r)
+        if len(keep) != len(rows):
+            atomic_write_bytes(self.path, _csv_text(keep))
+
     def write(self, row: dict[str, Any]) -> None:
-        with open(self.path, "a", newline="") as f:
-            csv.writer(f).writerow([_cell(row.get(c)) for c in self.columns])
+        try:
+            with open(self.path, "a", newline="") as f:
+                csv.writer(f).writerow([_cell(row.get(c)) for c in self.columns])
+        except OSError as e:
+            raise write_failed(self.path, e) from None
         if self._tb is not None:
             step = int(row.get("samples", 0))
             for k, v in row.items():
@@ -42,6 +68,19 @@ class MetricsWriter:
     def close(self) -> None:
         if self._tb is not None:
             self._tb.close()
+
+
+def _csv_text(rows: list[list[str]]) -> bytes:
+    buf = io.StringIO()
+    csv.writer(buf).writerows(rows)
+    return buf.getvalue().encode()
+
+
+def _int(v: str) -> int | None:
+    try:
+        return int(float(v))
+    except ValueError:
+        return None
 
 
 def _cell(v: Any) -> str:

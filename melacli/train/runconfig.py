@@ -41,7 +41,9 @@ class TrainConfig(StrictModel):
     eval_episodes: int = Field(9, ge=1, description="deterministic episodes per evaluation")
     checkpoint_every: int = Field(50_000, ge=1, description="checkpoint every this many samples")
     log_every: int = Field(5000, ge=1, description="write a metrics row every this many samples")
-    seed: int = Field(0, ge=0, description="seed of environments, networks and replay")
+    seed: int = Field(
+        0, ge=0, le=2**31 - 1, description="seed of environments, networks and replay"
+    )
     overlap: bool = Field(
         True, description="run SAC updates in a learner thread while the envs step (same results)"
     )

@@ -18,7 +18,7 @@ import contextlib
 import copy
 import math
 from collections.abc import Iterable, Iterator
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import torch
@@ -40,6 +40,9 @@ from melacli.train.losses import (
 )
 from melacli.train.optim import adam_step, clear_grads, resolve_device, tune_cpu_allocator
 
+Hidden = tuple[Annotated[int, Field(ge=1, le=16384)], ...]
+"""Hidden layer sizes: each 1 to 16384 units."""
+
 
 class SACConfig(StrictModel):
     """SAC hyper-parameters (table S7 and the first author's logs)."""
@@ -56,7 +59,7 @@ class SACConfig(StrictModel):
         default=128, ge=1, le=1 << 17, description="samples per gradient update"
     )
     buffer_size: int = Field(
-        default=1_000_000, ge=1, description="replay buffer capacity (transitions)"
+        default=1_000_000, ge=1, le=100_000_000, description="replay buffer capacity (transitions)"
     )
     warmup: int = Field(
         default=10_000, ge=0, description="transitions collected with random actions before updates"
@@ -97,13 +100,13 @@ class SACConfig(StrictModel):
         le=64,
         description="gradient updates per environment step (UTD, may be < 1)",
     )
-    actor_hidden: tuple[int, ...] = Field(
+    actor_hidden: Hidden = Field(
         default=(256, 256), min_length=1, description="expert network hidden sizes"
     )
-    gate_hidden: tuple[int, ...] = Field(
+    gate_hidden: Hidden = Field(
         default=(128, 128), min_length=1, description="gating network hidden sizes"
     )
-    critic_hidden: tuple[int, ...] = Field(
+    critic_hidden: Hidden = Field(
         default=(256, 256), min_length=1, description="hidden sizes of each Q network"
     )
     autocast_bf16: bool = Field(

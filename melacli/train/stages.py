@@ -3,15 +3,67 @@ folder and the :class:`~melacli.train.trainer.Trainer`."""
 
 from __future__ import annotations
 
+import contextvars
+import functools
+import shutil
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-from melacli.checkpoint import load_checkpoint, load_policy, new_run_dir, read_json
+from melacli.checkpoint import RunLock, load_checkpoint, load_policy, new_run_dir, read_json
 from melacli.env.config import upgrade_env_dict
 from melacli.errors import MelaError
 from melacli.nets import build_actor
 from melacli.train.runconfig import CotrainConfig, PretrainConfig
 from melacli.train.trainer import Reporter, Trainer, TrainResult
+
+F = TypeVar("F", bound=Callable[..., Any])
+_HELD: contextvars.ContextVar[list[tuple[Path, bool | None, RunLock]]] = contextvars.ContextVar(
+    "mela_run_folders"
+)
+"""The run folders the running runner locked: (folder, made by it (None: resumed), lock)."""
+
+
+def owns_run_folder(fn: F) -> F:
+    """A runner that makes or resumes a run folder holds its :class:`RunLock` until it returns;
+    when it fails or is interrupted before its first checkpoint, a folder it made is removed
+    (nothing in it can be resumed)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        token = _HELD.set([])
+        try:
+            return fn(*args, **kwargs)
+        except BaseException:
+            for folder, made, _ in _HELD.get():
+                if made is not None and not (folder / "checkpoint.pt").exists():
+                    _discard(folder, made)
+            raise
+        finally:
+            for _, _, lock in _HELD.get():
+                lock.release()
+            _HELD.reset(token)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def _discard(folder: Path, made: bool) -> None:
+    """Remove a run folder this process made (or emptied an existing empty one it filled)."""
+    if made:
+        shutil.rmtree(folder, ignore_errors=True)
+        return
+    for p in folder.iterdir():
+        if p.name == ".lock":
+            continue
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+
+
+def _hold(folder: Path, made: bool | None, what: str) -> None:
+    lock = RunLock(folder).acquire(what)
+    _HELD.get().append((folder, made, lock))
 
 
 def expert_actor(cfg: PretrainConfig | CotrainConfig, seed: int) -> Any:
@@ -25,6 +77,7 @@ def expert_actor(cfg: PretrainConfig | CotrainConfig, seed: int) -> Any:
     )
 
 
+@owns_run_folder
 def pretrain(
     stage: str,
     cfg: PretrainConfig,
@@ -120,6 +173,7 @@ def cotrain_actor(
     return actor, meta
 
 
+@owns_run_folder
 def cotrain(
     cfg: CotrainConfig,
     fall_recovery: Path,
@@ -136,6 +190,7 @@ def cotrain(
     return trainer.run(report=report)
 
 
+@owns_run_folder
 def resume(
     run: Path,
     device: str | None = None,
@@ -152,6 +207,7 @@ def resume(
             f"--resume: {run} is a '{meta.get('stage')}' run, not '{expect_stage}'; "
             f"resume it with the command of its stage"
         )
+    _hold(run, None, "--resume")
     state = load_checkpoint(run)
     data = read_json(run / "config.json")
     if isinstance(data, dict) and isinstance(data.get("env"), dict):
@@ -173,10 +229,25 @@ def resume(
 
 
 def _make_dir(out: Path | None, root: Path, stage: str) -> Path:
-    if out is None:
-        return new_run_dir(root, stage)
-    out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        raise MelaError(f"--out: {out} exists and is not empty; choose a new folder or --resume it")
-    out.mkdir(parents=True, exist_ok=True)
-    return out
+    """The new run folder, made, checked writable and locked (see :func:`owns_run_folder`)."""
+    what = "--out" if out is not None else "--runs"
+    try:
+        if out is None:
+            folder, made = new_run_dir(root, stage), True
+        else:
+            folder = Path(out)
+            made = not folder.exists()
+            if folder.exists() and not folder.is_dir():
+                raise MelaError(f"--out: {folder} is a file; give a folder for the new run")
+            if not made and any(folder.iterdir()):
+                if (folder / ".lock").exists():
+                    RunLock(folder).acquire("--out").release()  # in use: says so
+                raise MelaError(
+                    f"--out: {folder} exists and is not empty; choose a new folder or --resume it"
+                )
+            folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        where = out if out is not None else root
+        raise MelaError(f"{what}: cannot make a run folder in {where} ({e.strerror})") from None
+    _hold(folder, made, what)
+    return folder

@@ -3,12 +3,19 @@
 The runner owns the loop, the run folder and the checkpoints; the CLI owns the terminal and gets
 progress through a callback. Interrupts (Ctrl-C, SIGTERM) stop at the next step boundary, write a
 checkpoint and the current policy, and return normally, so ``--resume RUN`` continues exactly.
+
+Faults: whatever ends :meth:`Trainer.run` (an error, an interrupt, the end), the learner thread,
+the metrics file and the env workers are closed in one place (:meth:`Trainer.close`), so the
+process always exits. A non-finite loss stops the run with :class:`Diverged` before anything is
+saved: the last checkpoint stays the last good state.
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
+import math
+import os
 import signal
 import threading
 import time
@@ -32,6 +39,7 @@ from melacli.env.control import ActionMap
 from melacli.env.locomotion import LocomotionEnv
 from melacli.env.procvec import ProcVectorEnv
 from melacli.env.vector import VectorEnv
+from melacli.errors import MelaError
 from melacli.eval.episodes import eval_options, run_episode
 from melacli.train.metrics import MetricsWriter, plot_learning_curve
 from melacli.train.replay import ReplayBuffer
@@ -51,6 +59,31 @@ SAC_METRICS = (
     "entropy",
     "q/mean",
 )
+
+
+class Diverged(MelaError):
+    """A SAC update produced a non-finite loss: the run stops without saving (exit code 1)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, exit_code=1)
+
+
+REPLAY_BYTES_PER_SAMPLE = 4 * (2 * 25 + 12 + 2)
+"""float32 obs, next obs, action, reward and done of one transition."""
+
+
+def check_replay_memory(capacity: int) -> None:
+    """A one-line error when the replay buffer cannot fit in this machine's memory."""
+    need = capacity * REPLAY_BYTES_PER_SAMPLE
+    try:
+        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return
+    if need > 0.8 * have:
+        raise MelaError(
+            f"sac.buffer_size: {capacity} transitions need {need / 2**30:.1f} GiB, more than "
+            f"this machine's memory allows ({have / 2**30:.1f} GiB); lower sac.buffer_size"
+        )
 
 
 @dataclass
@@ -155,19 +188,45 @@ class Trainer:
         t = cfg.train
         torch.set_num_threads(t.torch_threads)
         self.task = cfg.env.task
+        check_replay_memory(min(cfg.sac.buffer_size, t.total_samples))
+        self._learner: ThreadPoolExecutor | None = None
+        self._writer: MetricsWriter | None = None
         self.venv: VectorEnv | ProcVectorEnv = (
             ProcVectorEnv(self.task, t.n_envs, cfg.env, t.env_processes, t.seed)
             if t.env_processes > 0
             else VectorEnv(self.task, t.n_envs, cfg.env, t.n_threads, t.seed)
         )
+        try:
+            self._build(cfg, actor, kind, stage, device, extra_meta)
+        except BaseException:
+            self.close()
+            raise
+
+    def _build(
+        self,
+        cfg: PretrainConfig | CotrainConfig,
+        actor: torch.nn.Module,
+        kind: str,
+        stage: str,
+        device: str | None,
+        extra_meta: dict[str, Any] | None,
+    ) -> None:
+        """Everything after the envs: learner, replay, bookkeeping (see ``__init__``)."""
+        t = cfg.train
         amap = ActionMap.from_config(cfg.env.action)
         self.sac = SAC(
             cfg.sac, actor, device=device, seed=t.seed, action_low=amap.low, action_high=amap.high
         )
         self.actor = self.sac.actor
-        self.replay = ReplayBuffer(
-            min(cfg.sac.buffer_size, t.total_samples), device=self.sac.device, seed=t.seed + 1
-        )
+        try:
+            self.replay = ReplayBuffer(
+                min(cfg.sac.buffer_size, t.total_samples), device=self.sac.device, seed=t.seed + 1
+            )
+        except MemoryError:
+            raise MelaError(
+                f"sac.buffer_size: not enough memory for a replay buffer of "
+                f"{min(cfg.sac.buffer_size, t.total_samples)} transitions; lower it"
+            ) from None
         self.rng = np.random.default_rng(t.seed + 2)
         self.samples = 0
         self.wall_s = 0.0
@@ -185,6 +244,10 @@ class Trainer:
         )
         self.pending = 0
         self._saved_at = -1
+        # an interrupt between a step's hand-over and the next leaves the acting copy one update
+        # job behind the learner (as at every step): the checkpoint keeps both, see run()
+        self._inflight: list[dict[str, float]] | None = None
+        self._resume_job: list[dict[str, float]] | None = None
 
     def _columns(self) -> list[str]:
         cols = ["samples", "wall_s", "samples_per_s", "peak_rss_mb", "updates", "episodes"]
@@ -219,6 +282,10 @@ class Trainer:
             "last_eval": self.last_eval,
             "pending_updates": self.pending,
             "torch_rng": torch.get_rng_state(),
+            "acting": None
+            if self._inflight is None
+            else {k: v.detach().clone() for k, v in self.acting.state_dict().items()},
+            "inflight_metrics": self._inflight,
         }
 
     def load_state_dict(self, s: dict[str, Any]) -> np.ndarray:
@@ -231,6 +298,9 @@ class Trainer:
         self.pending = int(s.get("pending_updates", 0))
         with torch.no_grad():
             torch._foreach_copy_(self._acting_params, self._learner_params)
+        if s.get("acting") is not None:  # interrupted mid-step: the acting copy lags one job
+            self.acting.load_state_dict(s["acting"])
+            self._resume_job = [dict(m) for m in s.get("inflight_metrics") or [{}]]
         self.last_eval = dict(s.get("last_eval", {}))
         torch.set_rng_state(s["torch_rng"])
         return obs
@@ -255,6 +325,12 @@ class Trainer:
         if self._saved_at == self.samples:
             return  # already saved at this sample count (e.g. a checkpoint at the last step)
         self._saved_at = self.samples
+        for name, p in self.actor.state_dict().items():
+            if p.is_floating_point() and not bool(p.isfinite().all()):
+                raise Diverged(
+                    f"training diverged: actor weight {name} is not finite at {self.samples} "
+                    f"samples; not saved ({self._last_good()}); lower sac.lr or check the config"
+                )
         atomic_torch_save(self.run_dir / "checkpoint.pt", self.state_dict(obs))
         save_policy(self.run_dir / "policy.pt", self.actor, self.meta, self.config_dict)
 
@@ -266,8 +342,25 @@ class Trainer:
         return [self.replay.sample(bs) for _ in range(k)]
 
     def _updates(self, batches: list[dict[str, torch.Tensor]]) -> list[dict[str, float]]:
-        """One SAC update per batch."""
-        return [self.sac.update(batch) for batch in batches]
+        """One SAC update per batch; a non-finite loss raises :class:`Diverged`."""
+        out = []
+        for batch in batches:
+            m = self.sac.update(batch)
+            bad = [k for k, v in m.items() if not math.isfinite(v)]
+            if bad:
+                raise Diverged(
+                    f"training diverged: {bad[0]} = {m[bad[0]]} at update {self.sac.n_updates} "
+                    f"(about {self.samples} samples); stopped without saving "
+                    f"({self._last_good()}); lower sac.lr or check the reward and config"
+                )
+            out.append(m)
+        return out
+
+    def _last_good(self) -> str:
+        if self._saved_at < 0:
+            return "no checkpoint had been saved yet"
+        ckpt = self.run_dir / "checkpoint.pt"
+        return f"{ckpt} at {self._saved_at} samples is the last good state"
 
     def _start_updates(self, batches: list[dict[str, torch.Tensor]]) -> UpdateJob:
         """Run the updates in the learner thread (``train.overlap``) or right away."""
@@ -327,15 +420,41 @@ class Trainer:
         return out, following
 
     # --- loop ----------------------------------------------------------------------------------
+    def close(self) -> None:
+        """The one shutdown path: learner thread, metrics file, env workers (idempotent)."""
+        if self._learner is not None:
+            self._learner.shutdown(wait=True, cancel_futures=True)
+            self._learner = None
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        self.venv.close()
+
     def run(
         self, resume: dict[str, Any] | None = None, report: Reporter | None = None
     ) -> TrainResult:
+        """Train to ``train.total_samples`` (or until interrupted); always closes, see
+        :meth:`close`."""
+        try:
+            return self._run(resume, report)
+        finally:
+            self.close()
+
+    def _run(self, resume: dict[str, Any] | None, report: Reporter | None) -> TrainResult:
         cfg, t = self.cfg, self.cfg.train
         atomic_write_json(self.run_dir / "config.json", self.config_dict)
         atomic_write_json(self.run_dir / "meta.json", self.meta)
-        writer = MetricsWriter(self.run_dir, self.columns, resume=resume is not None)
+        writer = MetricsWriter(
+            self.run_dir,
+            self.columns,
+            resume=resume is not None,
+            upto=None if resume is None else int(resume["samples"]),
+        )
+        self._writer = writer
+        job: UpdateJob | None = None
         if resume is not None:
             obs = self.load_state_dict(resume)
+            job = self._resume_job  # a job done before the interrupt, its weights not yet acted on
         else:
             obs, _ = self.venv.reset()
         n = t.n_envs
@@ -349,7 +468,6 @@ class Trainer:
         start = time.perf_counter() - self.wall_s
         interval_t0, interval_s0 = time.perf_counter(), self.samples
         interrupted = False
-        job: UpdateJob | None = None
         with stop_on_signals() as flag:
             while self.samples < t.total_samples:
                 if flag["stop"]:
@@ -437,15 +555,14 @@ class Trainer:
                     self.save(obs)
                     plot_learning_curve(self.run_dir, self._title(), t.epoch_samples)
                     next_ckpt += t.checkpoint_every
-            if job is not None:  # stopped while the learner ran: let it finish, then save
-                self._finish_updates(job)
+            if job is not None:
+                # stopped while the learner ran: let it finish, but keep the acting copy as it
+                # is (one job behind, as at every step) and save both, so that the resumed run
+                # acts and hands over exactly as this one would have
+                self._inflight = job.result() if isinstance(job, Future) else job
             self.wall_s = time.perf_counter() - start
             self.save(obs)
-        writer.close()
-        if self._learner is not None:
-            self._learner.shutdown()
         plot_learning_curve(self.run_dir, self._title(), t.epoch_samples)
-        self.venv.close()
         return TrainResult(self.run_dir, self.samples, interrupted, self.wall_s, self.last_eval)
 
     def _title(self) -> str:

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
+from typing import Annotated
 
 import mujoco
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from melacli.env.poses import rpy_to_quat
 from melacli.eval import metrics as em
@@ -35,13 +36,19 @@ def _field_xy(
     return np.stack([x, y], axis=1)
 
 
+Length = Annotated[float, Field(gt=0, le=5)]
+"""A size in metres: above 0, at most 5 m."""
+Height = Annotated[float, Field(ge=-1, le=2)]
+"""A height in metres, -1 to 2 m."""
+
+
 def _quat(roll: float, pitch: float, yaw: float) -> list[float]:
     return rpy_to_quat(roll, pitch, yaw).tolist()
 
 
 class GravelParams(FieldParams):
     n_stones: int = Field(120, ge=0, le=2000, description="number of free cubes")
-    sizes_m: list[float] = Field(
+    sizes_m: list[Length] = Field(
         [0.02, 0.035, 0.05], min_length=1, description="cube edge lengths drawn from (m)"
     )
     density: float = Field(2500.0, gt=0, description="stone density (kg/m^3)")
@@ -77,7 +84,13 @@ class Gravel(LocomotionScenario):
 class SlabParams(FieldParams):
     n_slabs: int = Field(16, ge=0, le=500, description="number of slabs")
     max_tilt_deg: float = Field(25.0, ge=0, le=60, description="max roll/pitch of a slab (deg)")
-    top_m: tuple[float, float] = Field((0.05, 0.15), description="range of slab top heights (m)")
+    top_m: tuple[Height, Height] = Field((0.05, 0.15), description="range of slab top heights (m)")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SlabParams:
+        if self.top_m[0] > self.top_m[1]:
+            raise ValueError(f"top_m: {list(self.top_m)} must be [low, high] with low <= high")
+        return self
 
 
 class InclinedSlabs(LocomotionScenario):
@@ -175,7 +188,7 @@ class Seesaw(LocomotionScenario):
 class PlankParams(FieldParams):
     n_planks: int = Field(16, ge=0, le=500, description="number of free planks")
     mass_kg: float = Field(2.5, gt=0, le=100, description="plank mass (kg)")
-    size_m: tuple[float, float, float] = Field((1.2, 0.12, 0.02), description="plank size (m)")
+    size_m: tuple[Length, Length, Length] = Field((1.2, 0.12, 0.02), description="plank size (m)")
 
 
 class RoughPlanks(LocomotionScenario):
