@@ -58,7 +58,11 @@ def _mentions_bool(ann: Any) -> bool:
 def format_validation_error(err: ValidationError, prefix: str = "") -> str:
     """One ``field: problem`` line per error in ``err``."""
     lines = []
-    for e in err.errors():
+    errors = err.errors()
+    child_locs = {tuple(e["loc"][:-1]) for e in errors if len(e["loc"]) > 1}
+    for e in errors:
+        if e["type"] == "too_short" and tuple(e["loc"]) in child_locs:
+            continue  # "at least 1 item after validation": its items' errors say why
         loc = ".".join(str(p) for p in e["loc"]) or "(root)"
         if prefix:
             loc = f"{prefix}.{loc}"

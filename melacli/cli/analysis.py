@@ -14,6 +14,7 @@ import typer
 
 from melacli.cli.console import console, table
 from melacli.cli.support import user_errors
+from melacli.errors import MelaError
 
 RunArg = Annotated[Path, typer.Argument(help="run folder or policy.pt")]
 OutDirOpt = Annotated[
@@ -58,8 +59,15 @@ def _progress() -> Iterator[Callable[[str, int, int], None]]:
 
 
 def _scenario(episodes: int, seconds: float, seed: int, push_n: float, push_at: float) -> Any:
+    import math
+
     from melacli.analysis.rollout import Scenario
 
+    for name, v in (("--seconds", seconds), ("--push-n", push_n), ("--push-at", push_at)):
+        if not math.isfinite(v):
+            raise MelaError(f"{name}: {v} is not a finite number (give a finite value)")
+    if not 0 < seconds <= 600:
+        raise MelaError(f"--seconds: {seconds} must be above 0 and at most 600")
     return Scenario(episodes=episodes, seconds=seconds, seed=seed, push_n=push_n, push_at_s=push_at)
 
 

@@ -15,6 +15,7 @@ from melacli.cli.bench import bench_app
 from melacli.cli.console import console
 from melacli.cli.env import env_app
 from melacli.cli.presets import presets_app
+from melacli.cli.scenarios import scenarios_app
 from melacli.cli.train import cotrain, pretrain
 
 app = typer.Typer(
@@ -27,6 +28,7 @@ app = typer.Typer(
 app.add_typer(presets_app, name="presets")
 app.add_typer(env_app, name="env")
 app.add_typer(bench_app, name="bench")
+app.add_typer(scenarios_app, name="scenarios")
 
 
 def _version(value: bool) -> None:

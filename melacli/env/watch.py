@@ -32,7 +32,12 @@ def load_actions(source: str, steps: int) -> np.ndarray | None:
         )
     if not p.exists():
         raise MelaError(f"--actions: file '{source}' not found")
-    a = np.load(p)
+    try:
+        a = np.load(p, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise MelaError(f"--actions: {source} is not a readable .npy array ({e})") from None
+    if not isinstance(a, np.ndarray) or not np.issubdtype(a.dtype, np.number):
+        raise MelaError(f"--actions: {source} does not hold a numeric (T, 12) array")
     if a.ndim != 2 or a.shape[1] != 12:
         raise MelaError(f"--actions: {source} has shape {a.shape}; expected (T, 12)")
     return np.clip(a.astype(np.float64), -1.0, 1.0)[:steps]
