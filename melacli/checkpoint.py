@@ -98,7 +98,10 @@ def atomic_torch_save(path: Path, obj: Any) -> None:
         os.replace(tmp, path)
     except OSError as e:
         raise write_failed(path, e) from None
-    except RuntimeError as e:  # torch's writer reports the file's OSError as a RuntimeError
+    except RuntimeError as e:  # torch's zip writer reports the file's OSError as a RuntimeError
+        cause = e.__context__
+        if isinstance(cause, OSError):
+            raise write_failed(path, cause) from None
         if "write" not in str(e).lower():
             raise
         raise write_failed(path, OSError(0, "write failed")) from None
