@@ -302,10 +302,11 @@ def _torch_load(path: Path) -> Any:
         with torch.serialization.safe_globals(_numpy_safe_globals()):
             return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
-        first = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+        lines = [ln.strip() for ln in str(e).splitlines()]
+        why = next((ln for ln in lines if "GLOBAL" in ln or "but got" in ln), "unsupported object")
         raise MelaError(
             f"{path}: holds objects a mela file never does, refused without running them "
-            f"({first[:160]}); do not load files of unknown origin"
+            f"({why[:160]}); do not load files of unknown origin"
         ) from None
     except Exception as e:  # corrupted, truncated or not a torch file
         raise MelaError(

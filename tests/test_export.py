@@ -132,6 +132,12 @@ def test_tampered_export_fails_parity(
     f, _ = ex.export_policy(runs["mela"], fmt, tmp_path / f"p{ex.SUFFIX[fmt]}", obs=obs)
     assert ex.check_parity(f, obs=obs).ok
     _tamper(f, fmt)
+    with pytest.raises(MelaError, match="sha256"):  # refused before parity: the file changed
+        ex.verify_export(f, obs=obs)
+    side = ex.sidecar_path(f)  # without the sidecar's sha256, parity still catches it
+    doc = json.loads(side.read_text())
+    doc.pop("sha256")
+    side.write_text(json.dumps(doc))
     res = ex.check_parity(f, obs=obs)
     assert not res.ok and res.max_abs_error > 1e-5
     with pytest.raises(MelaError, match="parity check failed"):
