@@ -145,3 +145,14 @@ def test_trot_velocity_target_follows_the_chosen_heading(heading: str) -> None:
     env.yaw0 = 0.0
     env.set_state(st)
     assert env.yaw0 == 1.0  # part of the exact-resume state
+
+
+def test_an_unreachable_target_entropy_is_refused() -> None:
+    """With sigma capped at 0.06 the entropy is at most 12 * (ln 0.06 + 1.419) = -16.7 nats: the
+    default target (-12) can never be met and the temperature would grow without bound."""
+    from melacli.train.sac import SACConfig
+
+    with pytest.raises(ValueError, match="unreachable"):
+        SACConfig(log_std_min=-3.9, log_std_max=-2.8)
+    SACConfig(log_std_min=-3.9, log_std_max=-2.8, target_entropy=-24.0)
+    SACConfig()  # the paper's bounds (sigma 0.2-0.5) reach -12

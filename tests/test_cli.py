@@ -165,7 +165,8 @@ def test_unknown_stage_preset_and_bad_set() -> None:
         "train.seed",
         lines=2,
     )
-    assert_user_error(["cotrain", "--architecture", "big"], "--fall-recovery")
+    assert_user_error(["cotrain", "--architecture", "big"], "architecture", "'mela' or 'moe'")
+    assert_user_error(["cotrain", "--fall-recovery", "/no/such/run"], "--fall-recovery")
 
 
 def test_presets_show_unknown() -> None:

@@ -149,8 +149,8 @@ def test_failed_parity_fails_the_export_and_writes_nothing(
 ) -> None:
     real = ex.npz_arrays
 
-    def broken(actor: torch.nn.Module) -> dict[str, np.ndarray]:
-        arrs = real(actor)
+    def broken(actor: torch.nn.Module, *bounds: np.ndarray) -> dict[str, np.ndarray]:
+        arrs = real(actor, *bounds)
         arrs["gate_b0"] = arrs["gate_b0"] + 1.0
         return arrs
 

@@ -119,6 +119,15 @@ class SACConfig(StrictModel):
     def _check_log_std_bounds(self) -> SACConfig:
         if not self.log_std_min < self.log_std_max:
             raise ValueError(f"log_std_min ({self.log_std_min}) must be below log_std_max")
+        # the squashed Gaussian's entropy is at most act_dim * (log_std_max + ln sqrt(2 pi e));
+        # a target above that can never be met and the temperature grows without bound
+        top = layout.ACT_DIM * (self.log_std_max + 0.5 * math.log(2 * math.pi * math.e))
+        target = -float(layout.ACT_DIM) if self.target_entropy is None else self.target_entropy
+        if target >= top:
+            raise ValueError(
+                f"target_entropy {target:g} is unreachable with log_std_max {self.log_std_max:g} "
+                f"(entropy at most {top:.1f} nats): set sac.target_entropy below {top - 2:.0f}"
+            )
         return self
 
 
