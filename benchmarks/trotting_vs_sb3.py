@@ -4,7 +4,7 @@ Trains SB3 SAC with its default hyper-parameters (lr 3e-4, buffer 1e6, batch 256
 gamma 0.99, 100 warm-up steps, one update per step, 2x256 networks) on mela's trotting env with
 the same action parametrisation and observation as the quick preset, for the same wall-clock
 time as a given mela run took, then evaluates both on ``flat`` the same way (``mela eval``,
-same seeds and episodes). The SB3 actor (2x256 ReLU, tanh-squashed Gaussian) is written as a
+20 s episodes, same seeds). The SB3 actor (2x256 ReLU, tanh-squashed Gaussian) is written as a
 mela expert ``policy.pt`` (its mean head copied exactly), so one evaluation code path judges both.
 
     python benchmarks/trotting_vs_sb3.py --mela-run runs/trot --out runs/sb3-trot
@@ -87,7 +87,7 @@ def train_sb3(preset: str, minutes: float, out: Path, seed: int) -> tuple[Path, 
 def flat(policy: str, episodes: int, workers: int, out: Path) -> dict:
     from melacli.eval.runner import evaluate
 
-    res = evaluate("flat", policy, episodes, workers, 0, [], out, False, None)
+    res = evaluate("flat", policy, episodes, workers, 0, ["episode_s=20"], out, False, None)
     sc = res.summary["scenarios"]["flat"]
     m = sc["metrics"]
     return {
