@@ -47,3 +47,18 @@ def one_torch_thread() -> Iterator[None]:
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture
+def wide_console(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    """Rich uses 80 columns off a terminal and ellipsizes table cells; give it room (and put
+    torch's thread count back after CLI runs that set it)."""
+    import torch
+
+    from melacli.cli import console as con
+
+    monkeypatch.setattr(con.console, "_width", 400)
+    monkeypatch.setattr(con.err_console, "_width", 400)
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 from helpers_train import TINY, copy_run, shared_run
 from typer.testing import CliRunner
 
@@ -24,15 +23,8 @@ runner = CliRunner()
 
 
 @pytest.fixture(autouse=True)
-def _wide_console(monkeypatch: pytest.MonkeyPatch):
-    """Rich uses 80 columns off a terminal and ellipsizes table cells; give it room."""
-    from melacli.cli import console as con
-
-    monkeypatch.setattr(con.console, "_width", 240)
-    monkeypatch.setattr(con.err_console, "_width", 240)
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
+def _wide_console(wide_console: None) -> None:
+    """Every test here reads the CLI's tables (see conftest's wide_console)."""
 
 
 def mela(*args: str | Path) -> tuple[int, str]:
@@ -218,7 +210,9 @@ def test_cotrain_bad_stage1_runs(tmp_path: Path) -> None:
         "--fall-recovery",
         "missing",
     )
-    assert_user_error(["cotrain", "--fall-recovery", fall], "--trotting")
+    assert_user_error(
+        ["cotrain", "--fall-recovery", fall, "--trotting", tmp_path / "no"], "--trotting"
+    )
     # the trotting run given as the fall-recovery expert
     assert_user_error(
         ["cotrain", "--fall-recovery", trot, "--trotting", trot], "--fall-recovery", "'trotting'"

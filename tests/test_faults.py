@@ -37,14 +37,8 @@ SETS = [a for s in TINY for a in ("--set", s)]
 
 
 @pytest.fixture(autouse=True)
-def _wide_console(monkeypatch: pytest.MonkeyPatch):
-    from melacli.cli import console as con
-
-    monkeypatch.setattr(con.console, "_width", 400)
-    monkeypatch.setattr(con.err_console, "_width", 400)
-    before = torch.get_num_threads()
-    yield
-    torch.set_num_threads(before)
+def _wide_console(wide_console: None) -> None:
+    """Every test here reads the CLI's tables (see conftest's wide_console)."""
 
 
 def mela(*args: Any) -> tuple[int, str]:

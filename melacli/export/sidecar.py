@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from dataclasses import asdict
@@ -15,14 +14,11 @@ from melacli.export.formats import EXPORT_FORMAT, EXPORT_VERSION, ONNX_OPSET
 from melacli.export.npz import npz_equations
 from melacli.export.parity import ParityResult
 from melacli.export.source import SourcePolicy
+from melacli.policies import file_sha256
 
 
 def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return file_sha256(path)
 
 
 def sidecar(
