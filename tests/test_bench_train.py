@@ -47,7 +47,7 @@ def test_bench_train_mela_rows() -> None:
 
 def test_bench_train_sb3_row() -> None:
     pytest.importorskip("stable_baselines3")
-    from melacli.bench.train import run_isolated
+    from melacli.bench.isolated import run_isolated
 
     out = run_isolated(
         "melacli.bench.train",

@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from melacli.bench.train import Progress, run_isolated
+from melacli.bench.isolated import Progress, run_isolated
 from melacli.errors import MelaError
 
 TARGETS_MB = {"pretrain": 2048.0, "cotrain": 3072.0}
