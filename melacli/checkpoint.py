@@ -249,6 +249,21 @@ def make_meta(kind: str, stage: str, config: dict[str, Any], actor_spec: dict[st
     }
 
 
+def policy_action_map(blob: dict[str, Any]) -> Any:
+    """The action map of a policy file's blob: its meta's bounds, else its config's mapping
+    (upgraded: files from before the key existed used the joint-range mapping)."""
+    from melacli.env.config import upgrade_env_dict
+    from melacli.env.control import ActionMap
+
+    act = (blob.get("meta") or {}).get("action") or {}
+    if "low_rad" in act and "high_rad" in act:
+        return ActionMap.from_bounds(
+            act["low_rad"], act["high_rad"], str(act.get("kind", "custom"))
+        )
+    env = upgrade_env_dict(dict((blob.get("config") or {}).get("env") or {}))
+    return ActionMap.from_config(env["action"])
+
+
 def save_policy(path: Path, actor: torch.nn.Module, meta: dict[str, Any], config: dict) -> None:
     """Write a self-contained policy file (weights + spec + meta + config)."""
     state = {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()}

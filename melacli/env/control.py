@@ -68,14 +68,6 @@ class ActionMap:
         """Inverse of :meth:`to_reference` (not clipped)."""
         return 2.0 * (np.asarray(q) - self.low) / (self.high - self.low) - 1.0
 
-    def describe(self) -> dict[str, Any]:
-        """JSON-ready description for run folders and exports."""
-        return {
-            "mapping": self.mapping,
-            "low_rad": self.low.tolist(),
-            "high_rad": self.high.tolist(),
-        }
-
 
 class ActionFilter:
     """First-order Butterworth low-pass applied per joint at the policy rate.

@@ -86,9 +86,7 @@ class LocomotionEnv(gym.Env):
         self._act_index: slice | np.ndarray = (
             slice(0, n_act) if np.array_equal(self._acts, np.arange(n_act)) else self._acts
         )
-        self.action_map = ActionMap.from_config(self.cfg.action)
-        self._ref_mid = self.action_map.mid
-        self._ref_half = self.action_map.half
+        self.set_action_map(ActionMap.from_config(self.cfg.action))
         self._rate_limit = float(self.cfg.speed_limit)
         self._filter_on = bool(self.cfg.filter_enabled)
         self._tilt_limit = float(np.deg2rad(self.cfg.max_tilt_deg))

@@ -43,7 +43,7 @@ class TorchPolicy:
         self.arch = str(blob["actor_spec"]["arch"])
         self.n_experts = int(getattr(self.actor, "n_experts", 1)) if self.arch != "expert" else 0
         self.name = str(path)
-        from melacli.export.source import policy_action_map
+        from melacli.checkpoint import policy_action_map
 
         self.action_map = policy_action_map(blob)  # what its actions mean (the env adopts it)
 
@@ -86,7 +86,7 @@ class ExportedPolicy:
         n = int((meta or {}).get("n_experts", 0) or 0)
         self.n_experts = n if n > 1 else 0
         self.name = str(path)
-        from melacli.export.source import policy_action_map
+        from melacli.checkpoint import policy_action_map
 
         self.action_map = policy_action_map({"meta": meta or {}})
 

@@ -144,9 +144,9 @@ def load_exported(path: str | Path, fmt: str | None = None) -> ExportedPolicy:
     side = sidecar_path(p)
     meta = read_json(side) if side.exists() and fmt != "torch" else {}
     if meta.get("sha256"):
-        from melacli.export.sidecar import _sha256
+        from melacli.policies import file_sha256
 
-        if _sha256(p) != meta["sha256"]:
+        if file_sha256(p) != meta["sha256"]:
             raise MelaError(
                 f"{p}: does not match the sha256 in {side.name}; the file changed or is damaged "
                 "since it was exported (export it again)"

@@ -17,10 +17,6 @@ from melacli.export.source import SourcePolicy
 from melacli.policies import file_sha256
 
 
-def _sha256(path: Path) -> str:
-    return file_sha256(path)
-
-
 def sidecar(
     src: SourcePolicy, fmt: str, dest: Path, with_gate: bool, parity: ParityResult
 ) -> dict[str, Any]:
@@ -38,7 +34,7 @@ def sidecar(
         "export_format": EXPORT_FORMAT,
         "export_version": EXPORT_VERSION,
         "file": dest.name,
-        "sha256": _sha256(dest),
+        "sha256": file_sha256(dest),
         "mela_version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "task": src.task,

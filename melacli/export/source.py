@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from melacli.checkpoint import load_policy, resolve_policy_file
+from melacli.checkpoint import load_policy, policy_action_map, resolve_policy_file
 from melacli.env import robot
 from melacli.export.formats import PARITY_MIN_OBS, Progress
 
@@ -50,21 +50,6 @@ class SourcePolicy:
     def action_map(self) -> Any:
         """The :class:`~melacli.env.control.ActionMap` the policy was trained with."""
         return policy_action_map(self.blob)
-
-
-def policy_action_map(blob: dict[str, Any]) -> Any:
-    """The action map of a policy file's blob: its meta's bounds, else its config's mapping
-    (upgraded: files from before the key existed used the joint-range mapping)."""
-    from melacli.env.config import upgrade_env_dict
-    from melacli.env.control import ActionMap
-
-    act = (blob.get("meta") or {}).get("action") or {}
-    if "low_rad" in act and "high_rad" in act:
-        return ActionMap.from_bounds(
-            act["low_rad"], act["high_rad"], str(act.get("kind", "custom"))
-        )
-    env = upgrade_env_dict(dict((blob.get("config") or {}).get("env") or {}))
-    return ActionMap.from_config(env["action"])
 
 
 def load_source(run_or_policy: str | Path | SourcePolicy) -> SourcePolicy:

@@ -20,13 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from melacli.checkpoint import atomic_write_json
 from melacli.policies import NAMES, POLICY_DIR, file_sha256
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _last_metrics(run: Path) -> dict[str, str]:
@@ -72,7 +67,7 @@ def ship(run: Path, name: str, command: str, commit: str, evals: list[Path] | No
         "final_metrics": _last_metrics(run if run.is_dir() else run.parent),
         "evaluations": [_eval_figures(e) for e in (evals or [])],
     }
-    _atomic_write(POLICY_DIR / f"{name}.json", json.dumps(rec, indent=1) + "\n")
+    atomic_write_json(POLICY_DIR / f"{name}.json", rec)
     return dest
 
 

@@ -111,8 +111,8 @@ def check_action_map(name: str, path: Path, blob: dict[str, Any], cfg: CotrainCo
     references as the co-training env's: raise a one-line error when they do not."""
     import numpy as np
 
+    from melacli.checkpoint import policy_action_map
     from melacli.env.control import ActionMap
-    from melacli.export.source import policy_action_map
 
     mine, theirs = ActionMap.from_config(cfg.env.action), policy_action_map(blob)
     if not (np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)):
