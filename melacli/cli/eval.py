@@ -67,6 +67,50 @@ def scenario_table(name: str, s: dict[str, Any]) -> Any:
     return table(title, ["metric", "mean", "std", "min", "max", "n"], rows)
 
 
+DEFAULT_POLICY = "mela"
+"""The shipped policy ``mela eval`` uses without ``--policy`` (``melacli/policies/mela.pt``)."""
+
+
+def comparison_table(name: str, c: dict[str, Any]) -> Any:
+    """A rich table of one scenario of a comparison: a column per policy, then per group the
+    mean +- sd across its members."""
+    labels = list(c["policies"])
+    groups = [g for g, v in c["groups"].items() if len(v["members"]) > 1]
+    cols = ["metric", *labels, *(f"{g} mean +- sd" for g in groups)]
+
+    def pooled(d: dict[str, Any]) -> str:
+        return "-" if d["mean"] is None else f"{d['mean']:.3g} +- {d['sd']:.2g} (n {d['n']})"
+
+    rows = []
+    succ = []
+    for lab in labels:
+        p = c["policies"][lab]
+        lo, hi = p["success_ci95"]
+        succ.append(f"{p['success_rate']:.0%} [{lo:.0%}, {hi:.0%}]")
+    rows.append(
+        ["success [95% CI]", *succ, *(pooled(c["groups"][g]["success_rate"]) for g in groups)]
+    )
+    keys: list[str] = []
+    for lab in labels:
+        keys += [k for k in c["policies"][lab]["metrics"] if k not in keys]
+    labels_of = dict(ROWS)
+    order = [k for k, _ in ROWS if k in keys] + sorted(k for k in keys if k not in labels_of)
+    for k in order:
+        if k in SKIP:
+            continue
+        vals = [c["policies"][lab]["metrics"].get(k) for lab in labels]
+        if all(v is None for v in vals):
+            continue
+        rows.append(
+            [
+                labels_of.get(k, k),
+                *(_cell(v) for v in vals),
+                *(pooled(c["groups"][g]["metrics"][k]) for g in groups),
+            ]
+        )
+    return table(f"{name}: policies side by side", cols, [tuple(r) for r in rows])
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``eval`` command to ``app``."""
 
@@ -77,8 +121,13 @@ def register(app: typer.Typer) -> None:
             str, typer.Option(help="scenario name or all (see the list in the error message)")
         ],
         policy: Annotated[
-            str, typer.Option(help="run folder, policy.pt, exported .onnx/.npz, or baseline")
-        ],
+            list[str] | None,
+            typer.Option(
+                help="run folder, policy.pt, exported .onnx/.npz, a shipped policy's name or "
+                "baseline; repeat it to compare policies side by side (default: the shipped "
+                f"{DEFAULT_POLICY} policy)"
+            ),
+        ] = None,
         episodes: Annotated[int, typer.Option(min=1, help="episodes per scenario")] = 10,
         workers: Annotated[int, typer.Option(min=1, help="worker processes")] = 1,
         seed: Annotated[int, typer.Option(help="base seed (episode i: SeedSequence(seed, i))")] = 0,
@@ -107,9 +156,22 @@ def register(app: typer.Typer) -> None:
             def update(done: int, total: int) -> None:
                 prog.update(task, completed=done, total=total)
 
-            res = evaluate(
-                scenario, policy, episodes, workers, seed, set_ or [], out, video, update
-            )
+            policies = list(policy or [DEFAULT_POLICY])
+            if len(policies) > 1:
+                from melacli.eval.runner import evaluate_many
+
+                cmp_path, comparison = evaluate_many(
+                    scenario, policies, episodes, workers, seed, set_ or [], out, video, update
+                )
+            else:
+                res = evaluate(
+                    scenario, policies[0], episodes, workers, seed, set_ or [], out, video, update
+                )
+        if len(policies) > 1:
+            for name, c in comparison["scenarios"].items():
+                console.print(comparison_table(name, c))
+            console.print(f"wrote {cmp_path} (each policy's summary and traces beside it)")
+            return
         for name, s in res.summary["scenarios"].items():
             console.print(scenario_table(name, s))
             console.print(f"  success rule: {s['success_rule']}", highlight=False)

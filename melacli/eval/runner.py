@@ -237,3 +237,43 @@ def evaluate(
     summary_path = write_summary(out / "summary.json", summary)
     shutil.rmtree(partial, ignore_errors=True)  # all in traces.h5 now
     return EvalResult(out, summary, summary_path, traces_path, videos)
+
+
+def evaluate_many(
+    scenario: str,
+    policies: Sequence[str],
+    episodes: int = 10,
+    workers: int = 1,
+    seed: int = 0,
+    overrides: Sequence[str] = (),
+    out_dir: Path | None = None,
+    video: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[Path, dict]:
+    """:func:`evaluate` each policy with the same seeds into ``OUT/<label>/``; write and return
+    ``OUT/comparison.json`` (:func:`melacli.eval.compare.compare`)."""
+    from melacli.checkpoint import atomic_write_json
+    from melacli.eval.compare import compare, policy_label
+
+    select(scenario, overrides)  # a bad scenario or --set fails before any episode
+    for p in policies:
+        load_any_policy(p)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(scenario)
+    prepare_output_dir(out, "--out")
+    taken: set[str] = set()
+    entries = []
+    for p in policies:
+        label = policy_label(p, taken)
+        res = evaluate(
+            scenario, p, episodes, workers, seed, overrides, out / label, video, progress
+        )
+        entries.append((label, res.summary))
+    comparison = compare(entries) | {
+        "mela_version": __version__,
+        "scenario": scenario,
+        "seed": seed,
+        "episodes": episodes,
+    }
+    path = out / "comparison.json"
+    atomic_write_json(path, comparison)
+    return path, comparison

@@ -13,6 +13,7 @@ from pydantic import Field
 from melacli.config import StrictModel, build_config
 from melacli.env.config import EnvConfig
 from melacli.env.tasks import default_env_config_dict
+from melacli.train.gate_init import GateInitConfig
 from melacli.train.imitation import ImitationConfig
 from melacli.train.sac import SACConfig
 
@@ -69,6 +70,7 @@ class CotrainConfig(StrictModel):
     train: TrainConfig = Field(default_factory=lambda: TrainConfig(total_samples=3_000_000))
     architecture: Literal["mela", "moe"] = Field("mela", description="blend parameters or outputs")
     experts: int = Field(8, ge=2, le=64, description="number of experts N (even: half from each)")
+    gate_init: GateInitConfig = Field(default_factory=GateInitConfig)
 
 
 def stage_task(stage: str) -> str:

@@ -106,6 +106,16 @@ class SACConfig(StrictModel):
     gate_hidden: Hidden = Field(
         default=(128, 128), min_length=1, description="gating network hidden sizes"
     )
+    gate_lr_scale: float = Field(
+        default=1.0, gt=0, le=100, description="the gate's learning rate as a multiple of lr"
+    )
+    gate_balance: float = Field(
+        default=0.0,
+        ge=0,
+        le=100,
+        description="weight of the gate's load-balancing loss, KL(batch-mean gate || uniform) "
+        "in nats (0: off, the paper)",
+    )
     critic_hidden: Hidden = Field(
         default=(256, 256), min_length=1, description="hidden sizes of each Q network"
     )
@@ -149,8 +159,28 @@ def make_actor(cfg: SACConfig, arch: str, n_experts: int = 8, seed: int | None =
 # --------------------------------------------------------------------------------------------
 
 
+def _actor_groups(actor: Actor, cfg: SACConfig) -> list[dict[str, Any]]:
+    """The actor's Adam parameter groups: the gate (if any) at ``lr * gate_lr_scale``."""
+    gate = getattr(actor, "gate", None)
+    if gate is None or cfg.gate_lr_scale == 1.0:
+        return [{"params": list(actor.parameters())}]
+    ids = {id(p) for p in gate.parameters()}
+    rest = [p for p in actor.parameters() if id(p) not in ids]
+    return [{"params": rest}, {"params": list(gate.parameters()), "lr": cfg.lr * cfg.gate_lr_scale}]
+
+
+def gate_balance_loss(gate: torch.Tensor) -> torch.Tensor:
+    """KL(mean_b gate || uniform) = sum_n g_n log(N g_n) (nats, >= 0) of a (B, N) gate batch:
+    0 when the experts are used equally over the batch, log N when one takes all of it."""
+    g = gate.float().mean(0)
+    return torch.sum(g * torch.log(g.clamp_min(1e-12) * g.shape[-1]))
+
+
 def _adam(
-    params: Iterable[torch.Tensor], cfg: SACConfig, device: torch.device, weight_decay: float
+    params: Iterable[torch.Tensor] | list[dict[str, Any]],
+    cfg: SACConfig,
+    device: torch.device,
+    weight_decay: float,
 ) -> torch.optim.Adam:
     kwargs: dict[str, Any] = {"lr": cfg.lr, "weight_decay": weight_decay}
     if cfg.fused_adam:
@@ -205,7 +235,7 @@ class SAC:
         self.target_entropy = (
             float(-act_dim) if cfg.target_entropy is None else float(cfg.target_entropy)
         )
-        self.actor_opt = _adam(self.actor.parameters(), cfg, self.device, cfg.weight_decay)
+        self.actor_opt = _adam(_actor_groups(self.actor, cfg), cfg, self.device, cfg.weight_decay)
         self.critic_opt = _adam(self.critic.parameters(), cfg, self.device, cfg.weight_decay)
         self.alpha_opt = _adam([self.log_alpha], cfg, self.device, 0.0)
         self.generator = torch.Generator(device=self.device)
@@ -330,6 +360,8 @@ class SAC:
         else:
             loss_s = torch.zeros((), device=self.device)
         loss_pi = actor_loss(log_prob, torch.min(pq1, pq2), alpha, loss_s, self.cfg.smoothing_coef)
+        if gate is not None and self.cfg.gate_balance > 0:
+            loss_pi = loss_pi + self.cfg.gate_balance * gate_balance_loss(gate)
         clear_grads(self._actor_params)
         loss_pi.backward()
         adam_step(self.actor_opt)

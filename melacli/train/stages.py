@@ -127,7 +127,8 @@ def cotrain_actor(
     cfg: CotrainConfig, fall_recovery: Path, trotting: Path
 ) -> tuple[Any, dict[str, Any]]:
     """The stage-2 actor: experts 0..N/2-1 copied from the fall-recovery expert, N/2..N-1 from
-    the trotting expert (Fig. 6B); the gate keeps its random initialisation."""
+    the trotting expert (Fig. 6B); the gate as ``cfg.gate_init`` says (random: the paper's, see
+    :mod:`melacli.train.gate_init`)."""
     if cfg.experts % 2:
         raise MelaError(f"experts: {cfg.experts} must be even (half from each stage-1 expert)")
     sources = {}
@@ -162,12 +163,27 @@ def cotrain_actor(
     for n in range(cfg.experts):
         src = sources["fall-recovery" if n < half else "trotting"][0]
         actor.load_expert(n, src.net)
+    import torch
+
+    from melacli.train.gate_init import initialise
+
+    torch.set_num_threads(cfg.train.torch_threads)
+    fit = initialise(
+        actor,
+        cfg.gate_init,
+        cfg.env,
+        sources["fall-recovery"][0],
+        sources["trotting"][0],
+        cfg.train.seed,
+    )
     meta = {
         "init": {
             "fall_recovery": str(Path(fall_recovery).resolve()),
             "trotting": str(Path(trotting).resolve()),
             "experts_from_fall_recovery": list(range(half)),
             "experts_from_trotting": list(range(half, cfg.experts)),
+            "gate": cfg.gate_init.mode,
+            **fit,
         }
     }
     return actor, meta

@@ -1,0 +1,241 @@
+"""How the stage-2 gate starts: random (the paper), uniform, or fitted to the two skills.
+
+With the paper's random gate, the synthesised network at the first step is a near-uniform
+average of four fall-recovery and four trotting copies' *parameters*, which is neither policy:
+the robot falls, the critic learns from falls, and the gate collapses onto the one expert that
+best survives them (measured: entropy 2.07 -> 1.6 nats within 20k samples, see CHANGELOG).
+
+``mode = "skills"`` fits the gate before SAC so that the synthesised network starts as the
+fall-recovery expert while the robot is down and as the trotting expert while it is up:
+
+1. collect states of the co-training task with a switch between the two stage-1 experts
+   (fall recovery while tilted over ``fallen_tilt_deg`` or below ``fallen_height`` of the target
+   height, trotting otherwise), with a little action noise so nearby states are covered;
+2. fit the gate by cross-entropy to a target that puts the whole weight on the group the switch
+   chose (fall-recovery copies 0..N/2-1, trotting copies N/2..N-1) and splits it among the
+   group's copies as the gate's random initialisation did for that state.
+
+With ``steer = true`` the split inside a group is instead seeded by the goal's bearing: the
+first copy of each group leads for goals to the left, the second for goals to the right. The
+synthesised network does not see the goal (table S5), so only copies whose weights depend on
+the goal can learn to turn towards it; this gives SAC's gradients that dependence from the first
+update instead of waiting for it to emerge.
+
+Without it, keeping the random split matters twice: a fit of the group sums alone drives one
+copy per group to take everything (the softmax gradient favours the copy that already leads;
+measured: gate entropy 0.14 nats after the fit), and the identical copies need different
+weights to receive different gradients and specialise.
+``mode = "uniform"`` zeroes the gate's last layer (every alpha_n = 1/N at the start).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import Field
+
+from melacli.config import StrictModel
+from melacli.env.config import EnvConfig
+
+
+class GateInitConfig(StrictModel):
+    """The stage-2 gate's initialisation (``mode = "random"``: the paper's)."""
+
+    mode: Literal["random", "uniform", "skills"] = Field(
+        "random",
+        description="random: the paper's; uniform: last layer zeroed (alpha = 1/N); "
+        "skills: fitted to pick the fall-recovery copies when fallen, trotting ones when up",
+    )
+    samples: int = Field(20_000, ge=1, le=2_000_000, description="states collected for 'skills'")
+    updates: int = Field(2000, ge=1, le=1_000_000, description="gradient steps of the fit")
+    batch_size: int = Field(512, ge=1, le=65536, description="states per gradient step")
+    lr: float = Field(1e-3, gt=0, le=1.0, description="Adam learning rate of the fit")
+    noise: float = Field(
+        0.05, ge=0, le=2.0, description="pre-tanh action noise while collecting (covers states)"
+    )
+    steer: bool = Field(
+        False,
+        description="'skills' also seeds steering: in each group the first copy leads for goals "
+        "to the left, the second for goals to the right (so they receive different gradients)",
+    )
+    steer_deg: float = Field(
+        20.0, gt=0, le=180, description="goal bearing (deg) at which a steering copy leads"
+    )
+    fallen_tilt_deg: float = Field(
+        30.0, gt=0, le=180, description="the switch uses fall recovery above this trunk tilt"
+    )
+    fallen_height: float = Field(
+        0.7,
+        gt=0,
+        le=2.0,
+        description="... or below this fraction of env.target_height (trunk height)",
+    )
+
+
+def is_fallen(tilt_rad: float, height_m: float, cfg: GateInitConfig, target_height: float) -> bool:
+    """The switch's rule: tilted over ``fallen_tilt_deg`` or lower than ``fallen_height``."""
+    return tilt_rad > math.radians(cfg.fallen_tilt_deg) or height_m < (
+        cfg.fallen_height * target_height
+    )
+
+
+@torch.no_grad()
+def collect(
+    env_cfg: EnvConfig,
+    fall_recovery: torch.nn.Module,
+    trotting: torch.nn.Module,
+    cfg: GateInitConfig,
+    seed: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Roll out the switch between the two experts on ``env_cfg``'s task.
+
+    Returns (observations (N, 25) float32, labels (N,) int64: 0 = fall recovery, 1 = trotting).
+    Deterministic in ``seed``.
+    """
+    from melacli.env.locomotion import LocomotionEnv
+
+    env = LocomotionEnv(env_cfg.task, env_cfg)
+    rng = np.random.default_rng(seed)
+    obs_list: list[np.ndarray] = []
+    labels: list[int] = []
+    obs, _ = env.reset(seed=seed)
+    episode = 0
+    while len(obs_list) < cfg.samples:
+        fallen = is_fallen(
+            env.physics.tilt(), float(env.physics.base_pos()[2]), cfg, env_cfg.target_height
+        )
+        net = fall_recovery if fallen else trotting
+        mean = net(torch.from_numpy(obs)[None])[0][0].double().numpy()
+        obs_list.append(obs)
+        labels.append(0 if fallen else 1)
+        action = np.tanh(mean + cfg.noise * rng.standard_normal(mean.shape))
+        obs, _, term, trunc, _ = env.step(action.astype(np.float32))
+        if term or trunc:
+            episode += 1
+            obs, _ = env.reset(seed=seed + episode)
+    env.close()
+    return np.asarray(obs_list, np.float32), np.asarray(labels, np.int64)
+
+
+def group_weights(alpha: torch.Tensor, half: int) -> torch.Tensor:
+    """(B, N) gate weights -> (B, 2) summed weights of [fall-recovery copies, trotting copies]."""
+    return torch.stack([alpha[:, :half].sum(-1), alpha[:, half:].sum(-1)], dim=-1)
+
+
+def skill_targets(alpha0: torch.Tensor, labels: torch.Tensor, half: int) -> torch.Tensor:
+    """(B, N) fit targets: the initial weights ``alpha0`` of the labelled group's copies,
+    renormalised to sum to 1 (0 on the other group); labels (B,) 0 = fall recovery."""
+    in_group = torch.zeros_like(alpha0, dtype=torch.bool)
+    in_group[:, :half] = (labels == 0)[:, None]
+    in_group[:, half:] = (labels == 1)[:, None]
+    t = torch.where(in_group, alpha0, torch.zeros_like(alpha0))
+    return t / t.sum(-1, keepdim=True)
+
+
+def steer_split(goal_xy: torch.Tensor, half: int, steer_deg: float) -> torch.Tensor:
+    """(B, 2) goals in the heading frame -> (B, half) split of a group's weight over its copies:
+    copy 0 leads (0.7) for goals left of ``steer_deg``, copy 1 for goals right of it, the rest
+    share what is left; straight ahead every copy gets about the same. Needs ``half >= 3``."""
+    bearing = torch.rad2deg(torch.atan2(goal_xy[:, 1], goal_xy[:, 0]))
+    left = 0.1 + 0.6 * torch.sigmoid((bearing - steer_deg) / 10.0)
+    right = 0.1 + 0.6 * torch.sigmoid((-bearing - steer_deg) / 10.0)
+    rest = ((1.0 - left - right) / (half - 2)).clamp_min(0.0)
+    split = torch.cat([left[:, None], right[:, None], rest[:, None].expand(-1, half - 2)], -1)
+    return split / split.sum(-1, keepdim=True)
+
+
+def steer_targets(goal_xy: torch.Tensor, labels: torch.Tensor, half: int, steer_deg: float):
+    """(B, N) fit targets with :func:`steer_split` inside the labelled group."""
+    split = steer_split(goal_xy, half, steer_deg)
+    zero = torch.zeros_like(split)
+    fr = (labels == 0)[:, None]
+    return torch.cat([torch.where(fr, split, zero), torch.where(fr, zero, split)], -1)
+
+
+def fit_skills(
+    actor: Any, obs: np.ndarray, labels: np.ndarray, cfg: GateInitConfig, seed: int
+) -> dict[str, float]:
+    """Fit ``actor.gate`` in place so its group weights follow ``labels``; only the gate moves.
+
+    Returns ``gate_init/loss_start`` and ``gate_init/loss_end`` (mean cross-entropy to
+    :func:`skill_targets`, nats), ``gate_init/entropy`` (mean gate entropy after the fit, nats),
+    ``gate_init/accuracy`` (share of states whose chosen group gets > 1/2 of the weight),
+    ``gate_init/fallen_share`` and ``gate_init/samples``.
+    """
+    half = actor.n_experts // 2
+    gen = torch.Generator().manual_seed(seed)
+    x, y = torch.from_numpy(obs), torch.from_numpy(labels)
+    with torch.no_grad():
+        if cfg.steer:
+            if half < 3:
+                from melacli.errors import MelaError
+
+                raise MelaError(
+                    f"gate_init.steer: needs 3 copies per group (experts >= 6, got {2 * half}); "
+                    "set more experts or gate_init.steer=false"
+                )
+            from melacli.env import layout
+
+            goal = x[:, layout.FIELDS["goal"]]
+            target = steer_targets(goal, y, half, cfg.steer_deg)
+        else:
+            target = skill_targets(actor.gate_weights(x), y, half)
+    opt = torch.optim.Adam(actor.gate.parameters(), lr=cfg.lr)
+
+    def loss_of(idx: torch.Tensor) -> torch.Tensor:
+        log_alpha = torch.log_softmax(actor.gate.logits(actor.gate_in(x[idx])), dim=-1)
+        return -(target[idx] * log_alpha).sum(-1).mean()
+
+    with torch.no_grad():
+        start = float(loss_of(torch.arange(len(x))))
+    for _ in range(cfg.updates):
+        idx = torch.randint(0, len(x), (cfg.batch_size,), generator=gen)
+        loss = loss_of(idx)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        end = float(loss_of(torch.arange(len(x))))
+        g = group_weights(actor.gate_weights(x), half)
+        acc = float((g.gather(1, y[:, None])[:, 0] > 0.5).float().mean())
+        a = actor.gate_weights(x)
+        ent = float(-(a * torch.log(a.clamp_min(1e-12))).sum(-1).mean())
+    if not math.isfinite(end):
+        raise RuntimeError("gate_init: the fit diverged (non-finite loss)")
+    return {
+        "gate_init/samples": float(len(x)),
+        "gate_init/fallen_share": float((y == 0).float().mean()),
+        "gate_init/loss_start": start,
+        "gate_init/loss_end": end,
+        "gate_init/accuracy": acc,
+        "gate_init/entropy": ent,
+    }
+
+
+def uniform(actor: Any) -> None:
+    """Zero the gate's last layer: alpha_n = 1/N for every state until the gate learns."""
+    last = actor.gate.net.layers[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()
+
+
+def initialise(
+    actor: Any,
+    cfg: GateInitConfig,
+    env_cfg: EnvConfig,
+    fall_recovery: torch.nn.Module,
+    trotting: torch.nn.Module,
+    seed: int,
+) -> dict[str, float]:
+    """Apply ``cfg.mode`` to ``actor``'s gate; returns the fit's figures ({} unless 'skills')."""
+    if cfg.mode == "uniform":
+        uniform(actor)
+        return {}
+    if cfg.mode == "skills":
+        obs, labels = collect(env_cfg, fall_recovery, trotting, cfg, seed)
+        return fit_skills(actor, obs, labels, cfg, seed)
+    return {}

@@ -1,0 +1,142 @@
+"""Stage-2 gate initialisation (random / uniform / skills), the gate's learning rate and its
+load-balancing loss."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from melacli.checkpoint import load_policy
+from melacli.nets import build_actor
+from melacli.train import gate_init as gi
+from melacli.train.runconfig import load_run_config
+from melacli.train.sac import SAC, SACConfig, gate_balance_loss
+
+
+def _mela(seed: int = 0, arch: str = "mela"):
+    return build_actor(arch, n_experts=8, seed=seed)
+
+
+def test_uniform_gate_gives_every_expert_one_nth() -> None:
+    actor = _mela()
+    gi.uniform(actor)
+    obs = torch.randn(64, 25)
+    assert torch.allclose(actor.gate_weights(obs), torch.full((64, 8), 1 / 8))
+
+
+def test_skill_targets_keep_the_random_split_inside_the_chosen_group() -> None:
+    alpha0 = torch.tensor([[0.1, 0.1, 0.1, 0.2, 0.1, 0.1, 0.2, 0.1]] * 2)
+    labels = torch.tensor([0, 1])
+    t = gi.skill_targets(alpha0, labels, 4)
+    assert torch.allclose(t[0], torch.tensor([0.2, 0.2, 0.2, 0.4, 0, 0, 0, 0]))
+    assert torch.allclose(t[1], torch.tensor([0, 0, 0, 0, 0.2, 0.2, 0.4, 0.2]))
+
+
+def test_is_fallen_rule() -> None:
+    cfg = gi.GateInitConfig(fallen_tilt_deg=30, fallen_height=0.7)
+    assert not gi.is_fallen(math.radians(10), 0.47, cfg, 0.48)
+    assert gi.is_fallen(math.radians(40), 0.47, cfg, 0.48)
+    assert gi.is_fallen(math.radians(5), 0.30, cfg, 0.48)
+
+
+def test_skills_fit_routes_fallen_states_to_the_fall_recovery_copies(one_torch_thread) -> None:
+    """On states of the expert switch, the fitted gate gives the switch's group most of the
+    weight, and the split inside the group stays spread (no copy takes everything)."""
+    cfg = load_run_config("cotrain", "quick").env
+    fr, _ = load_policy("fall-recovery")
+    tr, _ = load_policy("trotting")
+    g = gi.GateInitConfig(mode="skills", samples=600, updates=300)
+    obs, labels = gi.collect(cfg, fr, tr, g, seed=3)
+    assert obs.shape == (600, 25) and labels.shape == (600,)
+    assert 0 < (labels == 0).sum() < 600  # episodes start fallen and upright
+    again, labels2 = gi.collect(cfg, fr, tr, g, seed=3)
+    assert np.array_equal(obs, again) and np.array_equal(labels, labels2)
+    actor = _mela(1)
+    fit = gi.fit_skills(actor, obs, labels, g, seed=3)
+    assert fit["gate_init/loss_end"] < fit["gate_init/loss_start"]
+    assert fit["gate_init/accuracy"] > 0.95
+    assert fit["gate_init/entropy"] > 1.2  # ~log 4: spread over the group's four copies
+    with torch.no_grad():
+        alpha = actor.gate_weights(torch.from_numpy(obs))
+    grp = gi.group_weights(alpha, 4)
+    assert float(grp[torch.from_numpy(labels) == 0, 0].mean()) > 0.75
+    assert float(grp[torch.from_numpy(labels) == 1, 1].mean()) > 0.9
+
+
+def test_gate_balance_loss_values() -> None:
+    n = 8
+    assert float(gate_balance_loss(torch.full((5, n), 1 / n))) == pytest.approx(0.0, abs=1e-6)
+    one = torch.zeros(5, n)
+    one[:, 2] = 1.0
+    assert float(gate_balance_loss(one)) == pytest.approx(math.log(n), rel=1e-5)
+    # per-sample one-hot but balanced over the batch: no penalty
+    eye = torch.eye(n)
+    assert float(gate_balance_loss(eye)) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_gate_learning_rate_scale_makes_its_own_param_group() -> None:
+    actor = _mela()
+    cfg = SACConfig(gate_lr_scale=0.1, lr=1e-3)
+    sac = SAC(cfg, actor)
+    groups = sac.actor_opt.param_groups
+    assert len(groups) == 2
+    gate_ids = {id(p) for p in actor.gate.parameters()}
+    assert {id(p) for p in groups[1]["params"]} == gate_ids
+    assert groups[1]["lr"] == pytest.approx(1e-4) and groups[0]["lr"] == pytest.approx(1e-3)
+    assert len(SAC(SACConfig(), _mela()).actor_opt.param_groups) == 1
+
+
+@pytest.mark.parametrize("coef", [0.0, 1.0])
+def test_gate_balance_term_moves_the_gate_towards_balance(coef: float, one_torch_thread) -> None:
+    """With the balance term, updates on the same batches leave the gate closer to uniform use
+    than without it."""
+    torch.manual_seed(0)
+    actor = _mela(2)
+    with torch.no_grad():
+        actor.gate.net.layers[-1].bias[:] = torch.tensor([4.0, 0, 0, 0, 0, 0, 0, 0])
+    cfg = SACConfig(gate_balance=coef, batch_size=64, lr=1e-3)
+    sac = SAC(cfg, actor)
+    g = torch.Generator().manual_seed(0)
+    batch = {
+        "obs": torch.randn(64, 25, generator=g),
+        "action": torch.rand(64, 12, generator=g) * 2 - 1,
+        "reward": torch.rand(64, generator=g),
+        "next_obs": torch.randn(64, 25, generator=g),
+        "done": torch.zeros(64),
+    }
+    for _ in range(30):
+        sac.update(batch)
+    with torch.no_grad():
+        kl = float(gate_balance_loss(actor.gate_weights(batch["obs"])))
+    if coef == 0.0:
+        pytest.kl_plain = kl  # type: ignore[attr-defined]
+    else:
+        assert kl < pytest.kl_plain - 0.05  # type: ignore[attr-defined]
+
+
+def test_cotrain_presets_choose_their_gate_init() -> None:
+    assert load_run_config("cotrain", "paper").gate_init.mode == "random"
+    assert load_run_config("cotrain", "quick").gate_init.mode == "skills"
+
+
+def test_steer_split_leads_left_and_right() -> None:
+    goal = torch.tensor([[0.0, 2.0], [2.0, 0.0], [0.0, -2.0]])  # left, ahead, right
+    s = gi.steer_split(goal, 4, 20.0)
+    assert torch.allclose(s.sum(-1), torch.ones(3))
+    assert s[0].argmax() == 0 and s[0, 0] > 0.6
+    assert s[2].argmax() == 1 and s[2, 1] > 0.6
+    assert s[1, 0] == pytest.approx(float(s[1, 1])) and s[1, 0] < 0.25  # ahead: neither leads
+    t = gi.steer_targets(goal, torch.tensor([0, 1, 1]), 4, 20.0)
+    assert torch.allclose(t[0, 4:], torch.zeros(4)) and torch.allclose(t[1, :4], torch.zeros(4))
+
+
+def test_steer_needs_three_copies_per_group() -> None:
+    from melacli.errors import MelaError
+
+    actor = build_actor("mela", n_experts=4, seed=0)
+    obs = np.zeros((4, 25), np.float32)
+    with pytest.raises(MelaError, match="gate_init.steer"):
+        gi.fit_skills(actor, obs, np.zeros(4, np.int64), gi.GateInitConfig(steer=True), 0)
