@@ -140,3 +140,52 @@ def test_steer_needs_three_copies_per_group() -> None:
     obs = np.zeros((4, 25), np.float32)
     with pytest.raises(MelaError, match="gate_init.steer"):
         gi.fit_skills(actor, obs, np.zeros(4, np.int64), gi.GateInitConfig(steer=True), 0)
+
+
+def _batch(seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "obs": torch.randn(64, 25, generator=g),
+        "action": torch.rand(64, 12, generator=g) * 2 - 1,
+        "reward": torch.rand(64, generator=g),
+        "next_obs": torch.randn(64, 25, generator=g),
+        "done": torch.zeros(64),
+    }
+
+
+def test_prior_weight_falls_linearly_after_the_actor_delay() -> None:
+    sac = SAC(SACConfig(prior_coef=2.0, prior_updates=100, actor_delay=10), _mela())
+    assert sac.prior_weight() == 2.0
+    sac.n_updates = 60  # 50 actor updates done
+    assert sac.prior_weight() == pytest.approx(1.0)
+    sac.n_updates = 500
+    assert sac.prior_weight() == 0.0
+    assert SAC(SACConfig(), _mela()).prior is None
+
+
+def test_prior_term_keeps_the_actor_near_its_start(one_torch_thread) -> None:
+    """The same updates move the deterministic action less with the prior term than without."""
+    batch = _batch()
+    moved = {}
+    for coef in (0.0, 50.0):
+        torch.manual_seed(0)
+        actor = _mela(3)
+        start = torch.tanh(actor(batch["obs"])[0]).detach()
+        sac = SAC(SACConfig(prior_coef=coef, batch_size=64, lr=1e-3), actor)
+        for _ in range(40):
+            sac.update(batch)
+        moved[coef] = float((torch.tanh(actor(batch["obs"])[0]) - start).pow(2).sum(-1).mean())
+    assert moved[50.0] < 0.5 * moved[0.0]
+
+
+def test_prior_is_saved_and_restored_with_the_learner() -> None:
+    actor = _mela(4)
+    sac = SAC(SACConfig(prior_coef=1.0), actor)
+    for _ in range(3):
+        sac.update(_batch(1))
+    state = sac.state_dict()
+    other = SAC(SACConfig(prior_coef=1.0), _mela(5))  # a resumed run builds a fresh actor
+    other.load_state_dict(state)
+    assert other.prior is not None and sac.prior is not None
+    for a, b in zip(other.prior.parameters(), sac.prior.parameters()):
+        assert torch.equal(a, b)

@@ -14,12 +14,14 @@ from melacli.env.locomotion import LocomotionEnv
 from melacli.errors import MelaError
 from melacli.eval.policies import load_any_policy
 
+STAGE1 = ("fall-recovery", "trotting")
+
 
 def test_both_stage1_experts_ship() -> None:
-    assert policies.available() == list(policies.NAMES)
+    assert set(STAGE1) <= set(policies.available())
 
 
-@pytest.mark.parametrize("name", policies.NAMES)
+@pytest.mark.parametrize("name", STAGE1)
 def test_shipped_file_matches_its_record(name: str) -> None:
     rec = policies.record(name)
     path = policies.shipped_path(name)
@@ -29,7 +31,7 @@ def test_shipped_file_matches_its_record(name: str) -> None:
     assert path.stat().st_size < 1_000_000  # a few hundred kB
 
 
-@pytest.mark.parametrize("name", policies.NAMES)
+@pytest.mark.parametrize("name", STAGE1)
 def test_shipped_policy_loads_by_name_and_describes_itself(name: str) -> None:
     actor, blob = load_policy(name)
     meta = blob["meta"]

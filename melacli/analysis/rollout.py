@@ -356,7 +356,12 @@ def collect(
 
 
 def default_out_dir(source: SourcePolicy) -> Path:
-    """``<run>/analysis`` beside the policy file."""
+    """``<run>/analysis`` beside the policy file; ``analysis/<name>`` in the working folder
+    for a shipped policy (never inside the installed package)."""
+    from melacli.policies import is_shipped_file
+
+    if is_shipped_file(source.policy_file):
+        return Path("analysis") / source.policy_file.stem
     return source.policy_file.parent / "analysis"
 
 

@@ -17,6 +17,10 @@ from melacli.cli.support import user_errors
 from melacli.errors import MelaError
 
 RunArg = Annotated[Path, typer.Argument(help="run folder or policy.pt")]
+GatedRunArg = Annotated[
+    Path,
+    typer.Argument(help="run folder, policy.pt or a shipped policy's name (default: mela)"),
+]
 OutDirOpt = Annotated[
     Path | None, typer.Option("--out", help="output folder (default: RUN/analysis)")
 ]
@@ -129,7 +133,7 @@ def register(app: typer.Typer) -> None:
     @analyze_app.command("tsne")
     @user_errors
     def analyze_tsne(
-        run: RunArg,
+        run: GatedRunArg = Path("mela"),
         out: OutDirOpt = None,
         traces: TracesOpt = None,
         episodes: EpisodesOpt = 6,
@@ -155,7 +159,7 @@ def register(app: typer.Typer) -> None:
     @analyze_app.command("gating")
     @user_errors
     def analyze_gating(
-        run: RunArg,
+        run: GatedRunArg = Path("mela"),
         out: OutDirOpt = None,
         traces: TracesOpt = None,
         episodes: EpisodesOpt = 6,

@@ -4,7 +4,8 @@ Each shipped policy is a ``<name>.pt`` policy file (the format of a run folder's
 weights, actor spec, meta, resolved config) and a ``<name>.json`` record beside it:
 ``sha256`` of the ``.pt``, the ``command`` and ``commit`` that trained it, when, and the
 evaluation figures measured on it. ``mela eval --policy trotting`` (or ``fall-recovery``) names
-one; ``mela cotrain`` starts from the shipped experts when no run is given.
+one; ``mela cotrain`` starts from the shipped experts when no run is given; ``mela eval`` and
+``mela analyze`` use the shipped ``mela`` policy when no policy or run is given.
 
 May import: errors, paths-level helpers; nothing above the checkpoint layer (no CLI, no eval).
 Add or replace a shipped policy with ``python -m melacli.policies.ship RUN NAME --command ...``.
@@ -22,8 +23,8 @@ from melacli.errors import MelaError
 POLICY_DIR = Path(__file__).resolve().parent
 """Where the shipped ``.pt`` and ``.json`` files live."""
 
-NAMES = ("fall-recovery", "trotting")
-"""Names a shipped policy may have (stage-1 experts)."""
+NAMES = ("fall-recovery", "trotting", "mela", "moe")
+"""Names a shipped policy may have: the stage-1 experts and the stage-2 gated policies."""
 
 
 def file_sha256(path: Path) -> str:
@@ -71,6 +72,11 @@ def shipped_path(name: str, verify: bool = True) -> Path:
                 f"({got[:12]} vs {str(want)[:12]}); reinstall mela"
             )
     return path
+
+
+def is_shipped_file(path: Path) -> bool:
+    """True when ``path`` is one of the package's shipped ``.pt`` files."""
+    return Path(path).resolve().parent == POLICY_DIR
 
 
 def is_shipped_name(spec: str | Path) -> bool:

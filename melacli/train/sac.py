@@ -90,6 +90,18 @@ class SACConfig(StrictModel):
         ge=0,
         description="first updates that train the critics only (actor and temperature frozen)",
     )
+    prior_coef: float = Field(
+        default=0.0,
+        ge=0,
+        le=1e4,
+        description="weight of the prior term: mean squared distance (summed over the 12 "
+        "actions) of the deterministic action from the initial actor's (0: off, the paper)",
+    )
+    prior_updates: int = Field(
+        default=0,
+        ge=0,
+        description="actor updates over which prior_coef falls linearly to 0 (0: constant)",
+    )
     init_alpha: float = Field(default=0.1, gt=0, le=100, description="initial entropy temperature")
     target_entropy: float | None = Field(
         default=None, description="entropy target of the temperature loss; None = -act_dim"
@@ -105,6 +117,12 @@ class SACConfig(StrictModel):
     )
     gate_hidden: Hidden = Field(
         default=(128, 128), min_length=1, description="gating network hidden sizes"
+    )
+    actor_lr_scale: float = Field(
+        default=1.0,
+        gt=0,
+        le=100,
+        description="the actor's (experts') learning rate as a multiple of lr (critics: lr)",
     )
     gate_lr_scale: float = Field(
         default=1.0, gt=0, le=100, description="the gate's learning rate as a multiple of lr"
@@ -160,13 +178,16 @@ def make_actor(cfg: SACConfig, arch: str, n_experts: int = 8, seed: int | None =
 
 
 def _actor_groups(actor: Actor, cfg: SACConfig) -> list[dict[str, Any]]:
-    """The actor's Adam parameter groups: the gate (if any) at ``lr * gate_lr_scale``."""
+    """The actor's Adam parameter groups: the experts at ``lr * actor_lr_scale``, the gate (if
+    any) at ``lr * gate_lr_scale``; one group when both rates are equal."""
     gate = getattr(actor, "gate", None)
-    if gate is None or cfg.gate_lr_scale == 1.0:
-        return [{"params": list(actor.parameters())}]
+    lr = cfg.lr * cfg.actor_lr_scale
+    if gate is None or cfg.gate_lr_scale == cfg.actor_lr_scale:
+        return [{"params": list(actor.parameters()), "lr": lr}]
     ids = {id(p) for p in gate.parameters()}
     rest = [p for p in actor.parameters() if id(p) not in ids]
-    return [{"params": rest}, {"params": list(gate.parameters()), "lr": cfg.lr * cfg.gate_lr_scale}]
+    gate_lr = cfg.lr * cfg.gate_lr_scale
+    return [{"params": rest, "lr": lr}, {"params": list(gate.parameters()), "lr": gate_lr}]
 
 
 def gate_balance_loss(gate: torch.Tensor) -> torch.Tensor:
@@ -250,6 +271,11 @@ class SAC:
                 raise ValueError("smoothing loss needs action_low and action_high")
             self.action_low = torch.as_tensor(action_low, dtype=torch.float32, device=self.device)
             self.action_high = torch.as_tensor(action_high, dtype=torch.float32, device=self.device)
+        # the prior term keeps the actor near where it started (e.g. the stage-1 experts) while
+        # the fresh critics learn the new task; the frozen copy is saved with the checkpoint
+        self.prior: Actor | None = None
+        if cfg.prior_coef > 0:
+            self.prior = copy.deepcopy(self.actor).requires_grad_(False)
         self.n_updates = 0
         self._update_credit = 0.0
         self._critic_params: list[torch.Tensor] = list(self.critic.parameters())
@@ -362,6 +388,9 @@ class SAC:
         loss_pi = actor_loss(log_prob, torch.min(pq1, pq2), alpha, loss_s, self.cfg.smoothing_coef)
         if gate is not None and self.cfg.gate_balance > 0:
             loss_pi = loss_pi + self.cfg.gate_balance * gate_balance_loss(gate)
+        coef = self.prior_weight()
+        if coef > 0:
+            loss_pi = loss_pi + coef * self._prior_loss(obs, mean)
         clear_grads(self._actor_params)
         loss_pi.backward()
         adam_step(self.actor_opt)
@@ -390,6 +419,26 @@ class SAC:
             metrics["gate/max_mean"] = gate.detach().float().max(-1).values.mean()
         values = torch.stack([v.float() for v in metrics.values()]).cpu().tolist()
         return dict(zip(metrics, values))
+
+    def prior_weight(self) -> float:
+        """The prior term's weight at this update (falls linearly over ``prior_updates`` actor
+        updates, counted from the end of ``actor_delay``)."""
+        c = self.cfg
+        if self.prior is None:
+            return 0.0
+        if c.prior_updates == 0:
+            return c.prior_coef
+        done = max(0, self.n_updates - c.actor_delay)
+        return c.prior_coef * max(0.0, 1.0 - done / c.prior_updates)
+
+    def _prior_loss(self, obs: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
+        """mean_b sum_j (tanh mu(s)_j - tanh mu_prior(s)_j)^2: distance of the deterministic
+        action from the initial actor's on the batch (B, act_dim), in squared action units."""
+        assert self.prior is not None
+        with torch.no_grad(), self._autocast():
+            prior_mean = self.prior(obs)[0]
+        diff = torch.tanh(mean) - torch.tanh(prior_mean.float())
+        return diff.pow(2).sum(-1).mean()
 
     def _critic_only_tail(self, loss_q: torch.Tensor, q1: torch.Tensor) -> dict[str, float]:
         """End of an update during ``actor_delay``: target critics only (actor, temperature
@@ -424,6 +473,7 @@ class SAC:
             "act_generator": self.act_generator.get_state(),
             "n_updates": self.n_updates,
             "update_credit": self._update_credit,
+            "prior": None if self.prior is None else self.prior.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -442,3 +492,5 @@ class SAC:
         self.act_generator.set_state(state["act_generator"].cpu())
         self.n_updates = int(state["n_updates"])
         self._update_credit = float(state["update_credit"])
+        if self.prior is not None and state.get("prior") is not None:
+            self.prior.load_state_dict(state["prior"])
