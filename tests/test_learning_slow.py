@@ -63,3 +63,31 @@ def test_quick_trotting_preset_learns_to_trot(tmp_path: Path) -> None:
     assert sc["metrics"]["falls"]["total"] == 0
     assert sc["metrics"]["forward_speed_m_s"]["mean"] >= 0.2
     assert sc["metrics"]["diagonal_corr"]["mean"] >= 0.5
+
+
+@pytest.mark.slow
+def test_quick_cotrain_preset_keeps_the_gate_spread_and_gets_up_and_trots(tmp_path: Path) -> None:
+    """The quick stage-2 preset (~30 min) from the shipped experts: the gate neither collapses
+    onto one expert nor stays uniform, and one network stands up from a prone start and then
+    trots on flat ground."""
+    from melacli.checkpoint import resolve_policy_file
+    from melacli.eval.runner import evaluate
+    from melacli.train.metrics import read_metrics
+    from melacli.train.stages import cotrain
+
+    torch.set_num_threads(1)
+    cfg = load_run_config("cotrain", "quick")
+    res = cotrain(
+        cfg,
+        resolve_policy_file("fall-recovery"),
+        resolve_policy_file("trotting"),
+        tmp_path,
+        out=tmp_path / "run",
+    )
+    cols = read_metrics(res.run_dir / "metrics.csv")
+    assert 0.3 < cols["gate/entropy"][-1] < 0.95 * cols["gate/entropy_max"][-1]
+    assert cols["gate/top_share"][-1] < 0.95
+    flat = evaluate(
+        "flat", str(res.run_dir), 4, 1, 0, ["pose=prone", "episode_s=12"], tmp_path / "eval"
+    ).summary["scenarios"]["flat"]
+    assert flat["successes"] >= 3  # restored posture within 3 s, then >= 0.15 m/s forward

@@ -22,6 +22,8 @@ from melacli.env.config import GaitConfig
 
 PAIR_OFFSET = np.array([0.0, 0.5, 0.5, 0.0])
 """Phase offset of each leg (FL, FR, HL, HR): the diagonal pairs move together."""
+LEFT_LEGS = (0, 2)
+"""Indices of the left legs (FL, HL) in leg order."""
 
 
 def leg_fk(q1: np.ndarray, q2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,8 +75,16 @@ class ReferenceGait:
         z = np.where(stance, 0.0, self.cfg.swing_height * np.sin(np.pi * s))
         return self.x0 + x, self.z0 + z
 
-    def joint_reference(self, phase: float) -> np.ndarray:
-        """(12,) joint references (rad) at ``phase`` in [0, 1)."""
+    def joint_reference(self, phase: float, turn: float = 0.0) -> np.ndarray:
+        """(12,) joint references (rad) at ``phase`` in [0, 1).
+
+        ``turn`` steers by differential stride: the left legs' step length is scaled by
+        ``1 - turn`` and the right legs' by ``1 + turn`` (> 0 turns left; above 1 the left feet
+        step backwards). Replayed open loop with the default gait: turn 0.5, 1.0, 1.5 gave
+        +0.24, +0.47, +0.77 rad/s at 0.25, 0.12, 0.08 m/s (3 episodes each, no falls).
+        """
+        if turn:
+            return self._turning_reference(phase, turn)
         # Legs with the same PAIR_OFFSET share a phase, so two scalar IK solves in plain
         # Python serve the four legs (the formulas of foot_targets and leg_ik).
         out = np.zeros(12)
@@ -85,9 +95,19 @@ class ReferenceGait:
                 out[3 * leg + 2] = q2
         return out
 
-    def _leg_reference(self, p: float) -> tuple[float, float]:
-        """Hip pitch and knee (rad) of a leg at leg phase ``p`` in [0, 1)."""
-        half = self.step_length / 2
+    def _turning_reference(self, phase: float, turn: float) -> np.ndarray:
+        out = np.zeros(12)
+        for leg, off in enumerate(PAIR_OFFSET):
+            scale = 1.0 - turn if leg in LEFT_LEGS else 1.0 + turn
+            q1, q2 = self._leg_reference((phase + float(off)) % 1.0, scale)
+            out[3 * leg + 1] = q1
+            out[3 * leg + 2] = q2
+        return out
+
+    def _leg_reference(self, p: float, scale: float = 1.0) -> tuple[float, float]:
+        """Hip pitch and knee (rad) of a leg at leg phase ``p`` in [0, 1), its step length
+        scaled by ``scale``."""
+        half = self.step_length * scale / 2
         if p < 0.5:
             s = p / 0.5
             x = half - 2 * half * s

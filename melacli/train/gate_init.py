@@ -61,6 +61,17 @@ class GateInitConfig(StrictModel):
         description="'skills' also seeds steering: in each group the first copy leads for goals "
         "to the left, the second for goals to the right (so they receive different gradients)",
     )
+    steer_turn: float = Field(
+        0.0,
+        ge=0,
+        le=3.0,
+        description="with steer: first fit the trotting group's two steering copies to the "
+        "reference trot steering left / right by differential stride of this factor "
+        "(ReferenceGait.joint_reference turn; 0: off, copies stay the trotting expert)",
+    )
+    steer_samples: int = Field(
+        20_000, ge=1, le=2_000_000, description="states of each steering copy's fit"
+    )
     steer_deg: float = Field(
         20.0, gt=0, le=180, description="goal bearing (deg) at which a steering copy leads"
     )
@@ -137,11 +148,11 @@ def skill_targets(alpha0: torch.Tensor, labels: torch.Tensor, half: int) -> torc
 
 def steer_split(goal_xy: torch.Tensor, half: int, steer_deg: float) -> torch.Tensor:
     """(B, 2) goals in the heading frame -> (B, half) split of a group's weight over its copies:
-    copy 0 leads (0.7) for goals left of ``steer_deg``, copy 1 for goals right of it, the rest
-    share what is left; straight ahead every copy gets about the same. Needs ``half >= 3``."""
+    copy 0 leads (up to 0.85) for goals left of ``steer_deg``, copy 1 for goals right of it, the
+    rest share what is left; straight ahead neither steering copy leads. Needs ``half >= 3``."""
     bearing = torch.rad2deg(torch.atan2(goal_xy[:, 1], goal_xy[:, 0]))
-    left = 0.1 + 0.6 * torch.sigmoid((bearing - steer_deg) / 10.0)
-    right = 0.1 + 0.6 * torch.sigmoid((-bearing - steer_deg) / 10.0)
+    left = 0.05 + 0.8 * torch.sigmoid((bearing - steer_deg) / 10.0)
+    right = 0.05 + 0.8 * torch.sigmoid((-bearing - steer_deg) / 10.0)
     rest = ((1.0 - left - right) / (half - 2)).clamp_min(0.0)
     split = torch.cat([left[:, None], right[:, None], rest[:, None].expand(-1, half - 2)], -1)
     return split / split.sum(-1, keepdim=True)
@@ -236,6 +247,34 @@ def initialise(
         uniform(actor)
         return {}
     if cfg.mode == "skills":
+        figures: dict[str, float] = {}
+        if cfg.steer and cfg.steer_turn > 0:
+            figures |= fit_steering_copies(actor, cfg, env_cfg, trotting, seed)
         obs, labels = collect(env_cfg, fall_recovery, trotting, cfg, seed)
-        return fit_skills(actor, obs, labels, cfg, seed)
+        return figures | fit_skills(actor, obs, labels, cfg, seed)
     return {}
+
+
+def fit_steering_copies(
+    actor: Any, cfg: GateInitConfig, env_cfg: EnvConfig, trotting: Any, seed: int
+) -> dict[str, float]:
+    """Replace trotting copies N/2 and N/2 + 1 by the trotting expert fitted (as in
+    :mod:`melacli.train.imitation`) to the reference trot steering left (``+steer_turn``) and
+    right (``-steer_turn``); returns each fit's start and end loss."""
+    import copy
+
+    from melacli.train.imitation import ImitationConfig, fit_actor
+
+    half = actor.n_experts // 2
+    trot_env = env_cfg.model_copy(update={"task": "trotting"})
+    icfg = ImitationConfig(samples=cfg.steer_samples)
+    out: dict[str, float] = {}
+    for slot, side, turn in ((half, "left", cfg.steer_turn), (half + 1, "right", -cfg.steer_turn)):
+        expert = copy.deepcopy(trotting).train()
+        for p in expert.parameters():
+            p.requires_grad_(True)
+        fit = fit_actor(expert, icfg, trot_env, seed + slot, turn)
+        actor.load_expert(slot, expert.net)
+        out[f"gate_init/steer_{side}_loss_start"] = fit["imitation/loss_start"]
+        out[f"gate_init/steer_{side}_loss_end"] = fit["imitation/loss_end"]
+    return out

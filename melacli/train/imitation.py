@@ -43,9 +43,12 @@ class ImitationConfig(StrictModel):
     )
 
 
-def collect(env_cfg: EnvConfig, cfg: ImitationConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Replay the reference gait with noise; returns (observations (N, 25) float32 as the task
-    masks them, target actions (N, 12) in (-1, 1))."""
+def collect(
+    env_cfg: EnvConfig, cfg: ImitationConfig, seed: int, turn: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Replay the reference gait (steering by ``turn``, see ``ReferenceGait.joint_reference``)
+    with noise; returns (observations (N, 25) float32 as the task masks them, target actions
+    (N, 12) in (-1, 1))."""
     from melacli.env.locomotion import LocomotionEnv
 
     env = LocomotionEnv(env_cfg.task, env_cfg)
@@ -57,7 +60,7 @@ def collect(env_cfg: EnvConfig, cfg: ImitationConfig, seed: int) -> tuple[np.nda
     episode = 0
     while len(obs_list) < cfg.samples:
         target = np.clip(
-            amap.to_action(gait.joint_reference(env.phase + cfg.lead_s / gait.period)),
+            amap.to_action(gait.joint_reference(env.phase + cfg.lead_s / gait.period, turn)),
             -0.995,
             0.995,
         )
@@ -73,12 +76,12 @@ def collect(env_cfg: EnvConfig, cfg: ImitationConfig, seed: int) -> tuple[np.nda
 
 
 def fit_actor(
-    actor: torch.nn.Module, cfg: ImitationConfig, env_cfg: EnvConfig, seed: int
+    actor: torch.nn.Module, cfg: ImitationConfig, env_cfg: EnvConfig, seed: int, turn: float = 0.0
 ) -> dict[str, Any]:
-    """Fit ``actor``'s deterministic action to the reference gait in place; returns figures
-    (``imitation/loss_start``, ``imitation/loss_end``: mean squared action error, and
-    ``imitation/samples``). Deterministic in ``seed``."""
-    obs, target = collect(env_cfg, cfg, seed)
+    """Fit ``actor``'s deterministic action to the reference gait (steering by ``turn``) in
+    place; returns figures (``imitation/loss_start``, ``imitation/loss_end``: mean squared
+    action error, and ``imitation/samples``). Deterministic in ``seed``."""
+    obs, target = collect(env_cfg, cfg, seed, turn)
     gen = torch.Generator().manual_seed(seed)
     x, y = torch.from_numpy(obs), torch.from_numpy(target)
     params = [p for p in actor.parameters() if p.requires_grad]
