@@ -16,6 +16,7 @@ from melacli.cli.console import console
 from melacli.cli.env import env_app
 from melacli.cli.presets import presets_app
 from melacli.cli.scenarios import scenarios_app
+from melacli.cli.sweep import sweep
 from melacli.cli.train import cotrain, pretrain
 
 app = typer.Typer(
@@ -48,6 +49,7 @@ def main(
 
 app.command()(pretrain)
 app.command()(cotrain)
+app.command()(sweep)
 
 
 def _register_plugins() -> None:

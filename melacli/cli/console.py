@@ -6,6 +6,7 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 console = Console()
@@ -34,6 +35,7 @@ def fmt(v: Any) -> str:
 
 
 def error(message: str) -> None:
-    """Print a user error (each line prefixed) to stderr."""
+    """Print a user error (each line prefixed) to stderr; the message is plain text (``[...]``
+    in it, e.g. ``mela[cluster]`` or a path, is printed as it is, not read as markup)."""
     for line in message.splitlines() or [""]:
-        err_console.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
+        err_console.print(f"[bold red]error:[/] {escape(line)}", highlight=False, soft_wrap=True)

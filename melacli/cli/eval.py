@@ -129,7 +129,9 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
         episodes: Annotated[int, typer.Option(min=1, help="episodes per scenario")] = 10,
-        workers: Annotated[int, typer.Option(min=1, help="worker processes")] = 1,
+        workers: Annotated[
+            int, typer.Option(min=1, help="worker processes (--backend ray: local Ray's CPUs)")
+        ] = 1,
         seed: Annotated[int, typer.Option(help="base seed (episode i: SeedSequence(seed, i))")] = 0,
         set_: Annotated[
             list[str] | None,
@@ -141,6 +143,13 @@ def register(app: typer.Typer) -> None:
         video: Annotated[
             bool, typer.Option("--video", help="render the first episode of each scenario")
         ] = False,
+        backend: Annotated[
+            str, typer.Option(help="local (process pool) | ray (episodes as Ray tasks)")
+        ] = "local",
+        address: Annotated[
+            str | None,
+            typer.Option(envvar="RAY_ADDRESS", help="--backend ray: cluster (default: local Ray)"),
+        ] = None,
     ) -> None:
         """Evaluate a policy on the paper's test scenarios: success, recovery times, traces."""
         from melacli.render import ensure_headless_gl
@@ -157,16 +166,19 @@ def register(app: typer.Typer) -> None:
                 prog.update(task, completed=done, total=total)
 
             policies = list(policy or [DEFAULT_POLICY])
+            ray = {"backend": backend, "address": address}
             if len(policies) > 1:
                 from melacli.eval.runner import evaluate_many
 
                 cmp_path, comparison = evaluate_many(
-                    scenario, policies, episodes, workers, seed, set_ or [], out, video, update
-                )
+                    scenario, policies, episodes, workers, seed, set_ or [], out, video, update,
+                    **ray,
+                )  # fmt: skip
             else:
                 res = evaluate(
-                    scenario, policies[0], episodes, workers, seed, set_ or [], out, video, update
-                )
+                    scenario, policies[0], episodes, workers, seed, set_ or [], out, video, update,
+                    **ray,
+                )  # fmt: skip
         if len(policies) > 1:
             for name, c in comparison["scenarios"].items():
                 console.print(comparison_table(name, c))

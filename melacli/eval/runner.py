@@ -149,8 +149,18 @@ def evaluate(
     out_dir: Path | None = None,
     video: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> EvalResult:
-    """Run ``episodes`` seeded episodes of ``scenario`` (a name or ``all``) with ``policy``."""
+    """Run ``episodes`` seeded episodes of ``scenario`` (a name or ``all``) with ``policy``;
+    ``backend`` ``ray``: as Ray tasks (:mod:`melacli.eval.raypool`; local Ray of ``workers``
+    CPUs, or the cluster at ``address``), with the same results."""
+    if backend not in ("local", "ray"):
+        raise MelaError(f"--backend: '{backend}' unknown; choose local or ray")
+    if backend == "ray":
+        from melacli.raycluster import require_ray
+
+        require_ray()
     if episodes < 1:
         raise MelaError(f"--episodes: {episodes} must be at least 1")
     if workers < 1:
@@ -176,7 +186,18 @@ def evaluate(
     ]
     results: list[EpisodeResult] = []
     total = len(jobs)
-    if workers == 1:
+    if backend == "ray":
+        from melacli.eval.raypool import run_episodes
+
+        def arrived(r: EpisodeResult) -> None:
+            results.append(r)
+            keep(r)
+            if progress:
+                progress(len(results), total)
+
+        run_episodes(jobs, arrived, address, workers)
+        results.sort(key=lambda r: (r.scenario, r.episode))
+    elif workers == 1:
         _POLICY_CACHE[str(policy)] = pol
         for j in jobs:
             results.append(_job(j))
@@ -249,12 +270,19 @@ def evaluate_many(
     out_dir: Path | None = None,
     video: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> tuple[Path, dict]:
     """:func:`evaluate` each policy with the same seeds into ``OUT/<label>/``; write and return
-    ``OUT/comparison.json`` (:func:`melacli.eval.compare.compare`)."""
+    ``OUT/comparison.json`` (:func:`melacli.eval.compare.compare`). ``backend`` ``ray``: one
+    Ray (local or at ``address``) serves every policy's episodes."""
     from melacli.checkpoint import atomic_write_json
     from melacli.eval.compare import compare, policy_label
 
+    if backend == "ray":
+        from melacli.raycluster import require_ray
+
+        require_ray()  # before the output folder is made
     select(scenario, overrides)  # a bad scenario or --set fails before any episode
     for p in policies:
         load_any_policy(p)
@@ -262,12 +290,14 @@ def evaluate_many(
     prepare_output_dir(out, "--out")
     taken: set[str] = set()
     entries = []
-    for p in policies:
-        label = policy_label(p, taken)
-        res = evaluate(
-            scenario, p, episodes, workers, seed, overrides, out / label, video, progress
-        )
-        entries.append((label, res.summary))
+    with _backend_session(backend, address, workers):
+        for p in policies:
+            label = policy_label(p, taken)
+            res = evaluate(
+                scenario, p, episodes, workers, seed, overrides, out / label, video, progress,
+                backend, address,
+            )  # fmt: skip
+            entries.append((label, res.summary))
     comparison = compare(entries) | {
         "mela_version": __version__,
         "scenario": scenario,
@@ -277,3 +307,14 @@ def evaluate_many(
     path = out / "comparison.json"
     atomic_write_json(path, comparison)
     return path, comparison
+
+
+def _backend_session(backend: str, address: str | None, workers: int) -> Any:
+    """One Ray for a whole comparison (``backend`` ``ray``), or nothing to hold."""
+    import contextlib
+
+    if backend != "ray":
+        return contextlib.nullcontext()
+    from melacli.raycluster import connected
+
+    return connected(address, workers)
