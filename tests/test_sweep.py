@@ -103,6 +103,7 @@ def test_without_ray_a_one_line_error_names_the_extra(
         (["pretrain", "fall-recovery", "--seeds", "0", "--preset", "nope"], "preset: 'nope'"),
         (["cotrain", "trotting", "--seeds", "0"], "stage: cotrain takes no stage"),
         (["cotrain", "--seeds", "0", "--architecture", "mlp"], "architectures"),
+        (["cotrain", "--seeds", "0", "--trotting", "no/such/run"], "--trotting: no/such/run"),
         (["--seeds", "0"], "command:"),
         ([], "nothing to run"),
     ],
@@ -280,3 +281,38 @@ def test_eval_on_ray_equals_the_local_process_pool(
                 np.testing.assert_array_equal(
                     fa[f"fall-poses/{ep}/{k}"][()], fb[f"fall-poses/{ep}/{k}"][()]
                 )
+
+
+def test_cotrain_sweep_run_equals_the_same_run_by_hand(local_ray: Any, tmp_path: Path) -> None:
+    tiny = [a for t in TINY if "hidden" not in t for a in ("--set", t)]  # the shipped experts'
+    out = tmp_path / "sw"
+    code, text = mela(
+        "sweep", "cotrain", "--architecture", "moe", "--seeds", "3", *tiny,
+        "--set", "experts=2", "--out", out,
+    )  # fmt: skip
+    assert code == 0, text
+    (plan,) = json.loads((out / "sweep.json").read_text())["runs"]
+    assert plan["name"] == "paper_arch=moe-seed3" and plan["argv"][1] == "cotrain"
+    code, text = mela(*plan["argv"][1:], "--out", tmp_path / "hand")
+    assert code == 0, text
+    assert_same_metrics(out / "runs" / plan["name"], tmp_path / "hand")
+    meta = json.loads((out / "runs" / plan["name"] / "meta.json").read_text())
+    assert meta["actor"]["arch"] == "moe" and meta["actor"]["n_experts"] == 2
+
+
+def test_a_failing_run_is_one_line_and_the_others_finish(local_ray: Any, tmp_path: Path) -> None:
+    # imitation.samples > 0 validates but the fall-recovery runner refuses it at start
+    out = tmp_path / "sw"
+    code, text = mela(
+        "sweep", "pretrain", "fall-recovery", "--seeds", "0", *SETS,
+        "--grid", "imitation.samples=0,10", "--out", out,
+    )  # fmt: skip
+    assert code == 1, text
+    failed = [ln for ln in text.splitlines() if ln.startswith("failed ")]
+    assert len(failed) == 1 and "imitation.samples=10" in failed[0], text
+    assert "imitation.samples: the reference fit is for the trotting expert" in text
+    assert "Traceback" not in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["state"] for r in summary["runs"]] == ["finished", "failed"]
+    assert summary["runs"][1]["error"].startswith("imitation.samples:")
+    assert not (out / "runs" / summary["runs"][1]["name"]).exists()  # nothing to resume

@@ -108,7 +108,7 @@ def sweep(
     ] = None,
     cpus_per_run: Annotated[
         float | None,
-        typer.Option(help="CPUs each run declares (default: env workers + 1 learner)"),
+        typer.Option(min=0.01, help="CPUs each run declares (default: env workers + 1 learner)"),
     ] = None,
     device: Annotated[str | None, typer.Option(help="torch device of every run")] = None,
     summary_only: Annotated[

@@ -248,6 +248,14 @@ def expand(spec: SweepSpec) -> list[RunPlan]:
     validated now (a bad value fails before anything starts)."""
     from melacli.train.runconfig import load_run_config
 
+    if spec.command == "cotrain":  # the stage-1 experts must be there before anything starts
+        from melacli.checkpoint import resolve_policy_file
+
+        for flag, path in (("--fall-recovery", spec.fall_recovery), ("--trotting", spec.trotting)):
+            try:
+                resolve_policy_file(path)
+            except MelaError as e:
+                raise MelaError(f"{flag}: {e}") from None
     archs: list[str | None] = list(spec.architectures) or [None]
     keys = list(spec.grid)
     combos = list(itertools.product(spec.presets, archs, *(spec.grid[k] for k in keys)))

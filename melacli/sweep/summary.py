@@ -43,6 +43,7 @@ def run_record(sweep: Sweep, run: Any) -> dict[str, Any]:
         "wall_s": status.get("wall_s"),
         "host": status.get("host"),
         "node_id": status.get("node_id"),
+        "error": status.get("error"),
         "eval_samples": None,
         "eval": {},
         "command": run.argv,

@@ -42,27 +42,33 @@ def run_one(plan: dict[str, Any], sweep_dir: str) -> dict[str, Any]:
     t0 = time.time()
     status_path = sweep / "status" / f"{run.name}.json"
     atomic_write_json(status_path, {"name": run.name, "state": "running", **where()})
-    if (run_dir / "checkpoint.pt").exists():
-        how = "resumed"
-        res = stages.resume(run_dir, device, None, expect_stage=run.stage)
-    else:
-        how = "started"
-        if run_dir.exists():  # killed before its first checkpoint: nothing to resume
-            RunLock(run_dir).acquire("sweep").release()
-            shutil.rmtree(run_dir)
-        cfg = load_run_config(run.stage, run.preset, run.overrides)
-        if run.command == "cotrain":
-            assert run.fall_recovery is not None and run.trotting is not None
-            res = stages.cotrain(
-                cfg,  # type: ignore[arg-type]
-                Path(run.fall_recovery),
-                Path(run.trotting),
-                run_dir.parent,
-                run_dir,
-                device,
-            )
+    try:
+        if (run_dir / "checkpoint.pt").exists():
+            how = "resumed"
+            res = stages.resume(run_dir, device, None, expect_stage=run.stage)
         else:
-            res = stages.pretrain(run.stage, cfg, run_dir.parent, run_dir, device)  # type: ignore[arg-type]
+            how = "started"
+            if run_dir.exists():  # killed before its first checkpoint: nothing to resume
+                RunLock(run_dir).acquire("sweep").release()
+                shutil.rmtree(run_dir)
+            cfg = load_run_config(run.stage, run.preset, run.overrides)
+            if run.command == "cotrain":
+                assert run.fall_recovery is not None and run.trotting is not None
+                res = stages.cotrain(
+                    cfg,  # type: ignore[arg-type]
+                    Path(run.fall_recovery),
+                    Path(run.trotting),
+                    run_dir.parent,
+                    run_dir,
+                    device,
+                )
+            else:
+                res = stages.pretrain(run.stage, cfg, run_dir.parent, run_dir, device)  # type: ignore[arg-type]
+    except BaseException as e:  # the status says why it stopped; Ray reports the error
+        state = "cancelled" if isinstance(e, KeyboardInterrupt) else "failed"
+        why = str(e) if isinstance(e, MelaError) else type(e).__name__
+        atomic_write_json(status_path, {"name": run.name, "state": state, "error": why, **where()})
+        raise
     status = {
         "name": run.name,
         "state": "interrupted" if res.interrupted else "finished",
