@@ -240,7 +240,15 @@ def _print_summary(summary: dict[str, Any], folder: Path) -> None:
                 None if r["wall_s"] is None else round(r["wall_s"] / 60, 2),
             )
         )
-    cols = ("run", "state", "samples", "eval return", "eval success", "stand time (s)", "min")
+    cols = (
+        "run",
+        "state",
+        "samples",
+        "eval return",
+        "eval success",
+        "stand time (s)",
+        "wall (min)",
+    )
     console.print(table("runs: final evaluation", cols, rows))
     srows = [
         (

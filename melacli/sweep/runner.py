@@ -107,6 +107,7 @@ def run_sweep(
             ).train.total_samples
             if sweep.finished(r):
                 progress[r.name].state = "skipped"
+                progress[r.name].host = (sweep.status(r) or {}).get("host")
             read_progress(sweep, r, progress[r.name])
         todo = [r for r in sweep.runs if progress[r.name].state == "waiting"]
         interrupted = False
