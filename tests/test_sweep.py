@@ -275,6 +275,14 @@ def test_eval_on_ray_equals_the_local_process_pool(
     a = evaluate("fall-poses", "p.pt", out_dir=tmp_path / "a", **kw)
     b = evaluate("fall-poses", "p.pt", out_dir=tmp_path / "b", backend="ray", **kw)
     assert a.summary["scenarios"] == b.summary["scenarios"]
+    from melacli.eval.runner import evaluate_many
+
+    cmp_path, _ = evaluate_many(  # side by side: one Ray serves both policies
+        "fall-poses", ["p.pt", "baseline"], 3, 2, 7, ["episode_s=0.4"], tmp_path / "c",
+        backend="ray",
+    )  # fmt: skip
+    mine = [json.loads(f.read_text()) for f in sorted(cmp_path.parent.glob("*/summary.json"))]
+    assert a.summary["scenarios"] in [m["scenarios"] for m in mine] and len(mine) == 2
     with h5py.File(a.traces_path) as fa, h5py.File(b.traces_path) as fb:
         for ep in ("episode_0000", "episode_0002"):
             for k in ("base_pos", "torque", "action"):
