@@ -175,6 +175,19 @@ def test_planted_pickle_in_a_run_folder_is_refused_without_running(tmp_path: Pat
     assert not marker.exists(), "the planted pickle ran"
 
 
+def _middle_of_largest_tensor(path: Path) -> int:
+    """Byte offset of the middle of the largest tensor storage inside a torch zip file."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as zf:
+        info = max((i for i in zf.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
+    raw = path.read_bytes()
+    off = info.header_offset
+    n = int.from_bytes(raw[off + 26 : off + 28], "little")
+    m = int.from_bytes(raw[off + 28 : off + 30], "little")
+    return off + 30 + n + m + info.file_size // 2
+
+
 def test_flipped_bytes_and_non_finite_weights_are_refused(tmp_path: Path) -> None:
     src = shared_run("fall-recovery") / "policy.pt"
     data = bytearray(src.read_bytes())
@@ -186,7 +199,7 @@ def test_flipped_bytes_and_non_finite_weights_are_refused(tmp_path: Path) -> Non
     code, text = mela("eval", "--scenario", "fall-poses", "--policy", bad, "--out", tmp_path / "e")
     assert_one_line_error(code, text, "flipped.pt")
     one = bytearray(src.read_bytes())
-    one[len(one) // 2] ^= 1  # inside a weight record: only the CRC tells
+    one[_middle_of_largest_tensor(src)] ^= 1  # inside a weight record: only the CRC tells
     (tmp_path / "one.pt").write_bytes(bytes(one))
     with pytest.raises(MelaError, match="damaged|cannot be read"):
         load_policy(tmp_path / "one.pt")
