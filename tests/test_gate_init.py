@@ -189,3 +189,36 @@ def test_prior_is_saved_and_restored_with_the_learner() -> None:
     assert other.prior is not None and sac.prior is not None
     for a, b in zip(other.prior.parameters(), sac.prior.parameters()):
         assert torch.equal(a, b)
+
+
+def test_turning_reference_scales_the_stride_per_side() -> None:
+    from melacli.env.config import GaitConfig
+    from melacli.env.gait import ReferenceGait, leg_fk
+
+    g = ReferenceGait(GaitConfig())
+    for phase in (0.05, 0.3, 0.6, 0.9):
+        assert np.allclose(g.joint_reference(phase, 0.0), g._turning_reference(phase, 0.0))
+    # at the start of stance a foot is step/2 ahead of its nominal x: left legs (FL 0, HL 2)
+    # by (1 - turn), right legs (FR 1, HR 3) by (1 + turn)
+    q = g.joint_reference(0.0, 0.5)
+    x, _ = leg_fk(q[1::3], q[2::3])
+    half = g.step_length / 2
+    assert x[0] - g.x0 == pytest.approx(0.5 * half, abs=1e-9)
+    assert x[3] - g.x0 == pytest.approx(1.5 * half, abs=1e-9)
+
+
+def test_steering_copies_are_fitted_to_the_turning_references(one_torch_thread) -> None:
+    """With steer_turn, trotting copies N/2 and N/2+1 act like the left / right turning
+    reference and no longer like the trotting expert; the other copies are untouched."""
+    cfg = load_run_config("cotrain", "quick").env
+    tr, _ = load_policy("trotting")
+    actor = _mela(6)
+    for n in range(8):
+        actor.load_expert(n, tr.net)
+    g = gi.GateInitConfig(mode="skills", steer=True, steer_turn=1.0, steer_samples=400)
+    fit = gi.fit_steering_copies(actor, g, cfg, tr, seed=0)
+    assert fit["gate_init/steer_left_loss_end"] < fit["gate_init/steer_left_loss_start"]
+    bank = actor.experts
+    assert not torch.equal(bank.weights[0][4], bank.weights[0][6])
+    assert not torch.equal(bank.weights[0][4], bank.weights[0][5])
+    assert torch.equal(bank.weights[0][6], bank.weights[0][7])

@@ -74,3 +74,53 @@ def test_a_tampered_shipped_file_is_refused(tmp_path: Path, monkeypatch) -> None
 def test_unknown_shipped_name_lists_the_choices() -> None:
     with pytest.raises(MelaError, match="choose one of fall-recovery, trotting"):
         policies.shipped_path("galloping")
+
+
+STAGE2 = tuple(n for n in ("mela", "moe") if n in policies.available())
+
+
+@pytest.mark.parametrize("name", STAGE2)
+def test_shipped_gated_policy_matches_its_record_and_describes_itself(name: str) -> None:
+    rec = policies.record(name)
+    assert rec["sha256"] == policies.file_sha256(policies.shipped_path(name))
+    assert rec["command"].startswith("mela cotrain")
+    assert len(rec["commit"]) >= 7
+    actor, blob = load_policy(name)
+    assert blob["meta"]["stage"] == "cotrain" and blob["actor_spec"]["arch"] == name
+    assert blob["actor_spec"]["n_experts"] == 8
+    assert load_any_policy(name).action_map.mapping == "joint-range"
+
+
+@pytest.mark.parametrize("name", STAGE2)
+def test_shipped_gated_policy_gets_up_and_moves_towards_a_goal(name: str) -> None:
+    """From the prone pose with a goal 3 m ahead, one network stands up and walks towards it."""
+    pol = load_any_policy(name)
+    env = LocomotionEnv("target-following", {"episode_s": 8.0})
+    env.set_action_map(pol.action_map)
+    obs, _ = env.reset(seed=3, options={"pose": "prone", "yaw": 0.0, "goal": (3.0, 0.0)})
+    start = float(np.hypot(*(env.goal - env.physics.base_pos()[:2])))
+    for _ in range(env.max_steps):
+        a, _ = pol.act(obs, env)
+        obs, _, _, trunc, _ = env.step(a)
+        if trunc:
+            break
+    assert env.physics.tilt() < np.radians(30) and env.physics.base_height() > 0.38
+    assert float(np.hypot(*(env.goal - env.physics.base_pos()[:2]))) < start - 0.5
+
+
+def test_eval_without_policy_uses_the_shipped_mela_policy(tmp_path: Path) -> None:
+    if "mela" not in policies.available():
+        pytest.skip("no shipped mela policy in this install")
+    import json
+
+    from typer.testing import CliRunner
+
+    from melacli.cli.app import app
+
+    out = tmp_path / "e"
+    args = ["eval", "--scenario", "box-impact", "--episodes", "1", "--out", str(out)]
+    r = CliRunner().invoke(app, [*args, "--set", "episode_s=1"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["policy"]["arch"] == "mela"
+    assert summary["policy"]["spec"].endswith("mela.pt") or summary["policy"]["spec"] == "mela"
