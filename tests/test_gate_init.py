@@ -174,7 +174,9 @@ def test_prior_term_keeps_the_actor_near_its_start(one_torch_thread) -> None:
         sac = SAC(SACConfig(prior_coef=coef, batch_size=64, lr=1e-3), actor)
         for _ in range(40):
             sac.update(batch)
-        moved[coef] = float((torch.tanh(actor(batch["obs"])[0]) - start).pow(2).sum(-1).mean())
+        with torch.no_grad():
+            now = torch.tanh(actor(batch["obs"])[0])
+        moved[coef] = float((now - start).pow(2).sum(-1).mean())
     assert moved[50.0] < 0.5 * moved[0.0]
 
 
