@@ -20,6 +20,17 @@ def _mela(seed: int = 0, arch: str = "mela"):
     return build_actor(arch, n_experts=8, seed=seed)
 
 
+def _batch(seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "obs": torch.randn(64, 25, generator=g),
+        "action": torch.rand(64, 12, generator=g) * 2 - 1,
+        "reward": torch.rand(64, generator=g),
+        "next_obs": torch.randn(64, 25, generator=g),
+        "done": torch.zeros(64),
+    }
+
+
 def test_uniform_gate_gives_every_expert_one_nth() -> None:
     actor = _mela()
     gi.uniform(actor)
@@ -89,32 +100,22 @@ def test_gate_learning_rate_scale_makes_its_own_param_group() -> None:
     assert len(SAC(SACConfig(), _mela()).actor_opt.param_groups) == 1
 
 
-@pytest.mark.parametrize("coef", [0.0, 1.0])
-def test_gate_balance_term_moves_the_gate_towards_balance(coef: float, one_torch_thread) -> None:
+def test_gate_balance_term_moves_the_gate_towards_balance(one_torch_thread) -> None:
     """With the balance term, updates on the same batches leave the gate closer to uniform use
     than without it."""
-    torch.manual_seed(0)
-    actor = _mela(2)
-    with torch.no_grad():
-        actor.gate.net.layers[-1].bias[:] = torch.tensor([4.0, 0, 0, 0, 0, 0, 0, 0])
-    cfg = SACConfig(gate_balance=coef, batch_size=64, lr=1e-3)
-    sac = SAC(cfg, actor)
-    g = torch.Generator().manual_seed(0)
-    batch = {
-        "obs": torch.randn(64, 25, generator=g),
-        "action": torch.rand(64, 12, generator=g) * 2 - 1,
-        "reward": torch.rand(64, generator=g),
-        "next_obs": torch.randn(64, 25, generator=g),
-        "done": torch.zeros(64),
-    }
-    for _ in range(30):
-        sac.update(batch)
-    with torch.no_grad():
-        kl = float(gate_balance_loss(actor.gate_weights(batch["obs"])))
-    if coef == 0.0:
-        pytest.kl_plain = kl  # type: ignore[attr-defined]
-    else:
-        assert kl < pytest.kl_plain - 0.05  # type: ignore[attr-defined]
+    kl = {}
+    for coef in (0.0, 1.0):
+        torch.manual_seed(0)
+        actor = _mela(2)
+        with torch.no_grad():
+            actor.gate.net.layers[-1].bias[:] = torch.tensor([4.0, 0, 0, 0, 0, 0, 0, 0])
+        sac = SAC(SACConfig(gate_balance=coef, batch_size=64, lr=1e-3), actor)
+        batch = _batch(0)
+        for _ in range(30):
+            sac.update(batch)
+        with torch.no_grad():
+            kl[coef] = float(gate_balance_loss(actor.gate_weights(batch["obs"])))
+    assert kl[1.0] < kl[0.0] - 0.05
 
 
 def test_cotrain_presets_choose_their_gate_init() -> None:
@@ -140,17 +141,6 @@ def test_steer_needs_three_copies_per_group() -> None:
     obs = np.zeros((4, 25), np.float32)
     with pytest.raises(MelaError, match="gate_init.steer"):
         gi.fit_skills(actor, obs, np.zeros(4, np.int64), gi.GateInitConfig(steer=True), 0)
-
-
-def _batch(seed: int = 0) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    return {
-        "obs": torch.randn(64, 25, generator=g),
-        "action": torch.rand(64, 12, generator=g) * 2 - 1,
-        "reward": torch.rand(64, generator=g),
-        "next_obs": torch.randn(64, 25, generator=g),
-        "done": torch.zeros(64),
-    }
 
 
 def test_prior_weight_falls_linearly_after_the_actor_delay() -> None:

@@ -176,8 +176,9 @@ def fit_skills(
     ``gate_init/accuracy`` (share of states whose chosen group gets > 1/2 of the weight),
     ``gate_init/fallen_share`` and ``gate_init/samples``.
     """
+    from melacli.train.imitation import minibatch_fit
+
     half = actor.n_experts // 2
-    gen = torch.Generator().manual_seed(seed)
     x, y = torch.from_numpy(obs), torch.from_numpy(labels)
     with torch.no_grad():
         if cfg.steer:
@@ -194,25 +195,17 @@ def fit_skills(
             target = steer_targets(goal, y, half, cfg.steer_deg)
         else:
             target = skill_targets(actor.gate_weights(x), y, half)
-    opt = torch.optim.Adam(actor.gate.parameters(), lr=cfg.lr)
 
     def loss_of(idx: torch.Tensor) -> torch.Tensor:
         log_alpha = torch.log_softmax(actor.gate.logits(actor.gate_in(x[idx])), dim=-1)
         return -(target[idx] * log_alpha).sum(-1).mean()
 
+    params = list(actor.gate.parameters())
+    start, end = minibatch_fit(loss_of, params, len(x), cfg.updates, cfg.batch_size, cfg.lr, seed)
     with torch.no_grad():
-        start = float(loss_of(torch.arange(len(x))))
-    for _ in range(cfg.updates):
-        idx = torch.randint(0, len(x), (cfg.batch_size,), generator=gen)
-        loss = loss_of(idx)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    with torch.no_grad():
-        end = float(loss_of(torch.arange(len(x))))
-        g = group_weights(actor.gate_weights(x), half)
-        acc = float((g.gather(1, y[:, None])[:, 0] > 0.5).float().mean())
         a = actor.gate_weights(x)
+        g = group_weights(a, half)
+        acc = float((g.gather(1, y[:, None])[:, 0] > 0.5).float().mean())
         ent = float(-(a * torch.log(a.clamp_min(1e-12))).sum(-1).mean())
     if not math.isfinite(end):
         raise RuntimeError("gate_init: the fit diverged (non-finite loss)")

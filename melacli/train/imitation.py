@@ -14,6 +14,7 @@ noise (so nearby states are covered too, as in DART); SAC then improves the fitt
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -75,6 +76,31 @@ def collect(
     return np.asarray(obs_list, np.float32), np.asarray(act_list, np.float32)
 
 
+def minibatch_fit(
+    loss_of: Callable[[torch.Tensor], torch.Tensor],
+    params: list[torch.Tensor],
+    n: int,
+    updates: int,
+    batch_size: int,
+    lr: float,
+    seed: int,
+) -> tuple[float, float]:
+    """Adam on ``loss_of(indices)`` over ``updates`` random minibatches of ``n`` samples;
+    returns the loss on all ``n`` before and after (deterministic in ``seed``)."""
+    gen = torch.Generator().manual_seed(seed)
+    opt = torch.optim.Adam(params, lr=lr)
+    with torch.no_grad():
+        start = float(loss_of(torch.arange(n)))
+    for _ in range(updates):
+        loss = loss_of(torch.randint(0, n, (batch_size,), generator=gen))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        end = float(loss_of(torch.arange(n)))
+    return start, end
+
+
 def fit_actor(
     actor: torch.nn.Module, cfg: ImitationConfig, env_cfg: EnvConfig, seed: int, turn: float = 0.0
 ) -> dict[str, Any]:
@@ -82,25 +108,14 @@ def fit_actor(
     place; returns figures (``imitation/loss_start``, ``imitation/loss_end``: mean squared
     action error, and ``imitation/samples``). Deterministic in ``seed``."""
     obs, target = collect(env_cfg, cfg, seed, turn)
-    gen = torch.Generator().manual_seed(seed)
     x, y = torch.from_numpy(obs), torch.from_numpy(target)
-    params = [p for p in actor.parameters() if p.requires_grad]
-    opt = torch.optim.Adam(params, lr=cfg.lr)
 
     def loss_of(idx: torch.Tensor) -> torch.Tensor:
         mean, _, _ = actor(x[idx])
         return torch.mean((torch.tanh(mean) - y[idx]) ** 2)
 
-    with torch.no_grad():
-        start = float(loss_of(torch.arange(len(x))))
-    for _ in range(cfg.updates):
-        idx = torch.randint(0, len(x), (cfg.batch_size,), generator=gen)
-        loss = loss_of(idx)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    with torch.no_grad():
-        end = float(loss_of(torch.arange(len(x))))
+    params = [p for p in actor.parameters() if p.requires_grad]
+    start, end = minibatch_fit(loss_of, params, len(x), cfg.updates, cfg.batch_size, cfg.lr, seed)
     if not math.isfinite(end):
         raise RuntimeError("imitation: the fit diverged (non-finite loss)")
     return {"imitation/samples": len(x), "imitation/loss_start": start, "imitation/loss_end": end}

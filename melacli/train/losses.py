@@ -98,3 +98,10 @@ def alpha_loss_grad(log_prob: torch.Tensor, target_entropy: float) -> torch.Tens
     """``d alpha_loss / d log_alpha = -E[log pi(a|s) + H_target]`` (a scalar), written out: the
     temperature step needs no autograd graph (saves a backward pass per update)."""
     return -(log_prob.detach() + target_entropy).mean()
+
+
+def gate_balance_loss(gate: torch.Tensor) -> torch.Tensor:
+    """KL(mean_b gate || uniform) = sum_n g_n log(N g_n) (nats, >= 0) of a (B, N) gate batch:
+    0 when the experts are used equally over the batch, log N when one takes all of it."""
+    g = gate.float().mean(0)
+    return torch.sum(g * torch.log(g.clamp_min(1e-12) * g.shape[-1]))

@@ -15,7 +15,7 @@ from melacli.env.config import EnvConfig
 from melacli.env.tasks import default_env_config_dict
 from melacli.train.gate_init import GateInitConfig
 from melacli.train.imitation import ImitationConfig
-from melacli.train.sac import SACConfig
+from melacli.train.sacconfig import SACConfig
 
 STAGES = ("fall-recovery", "trotting", "cotrain")
 

@@ -1,11 +1,12 @@
 """Soft Actor-Critic with the MELA smoothing loss (paper note S2, eq. 1; table S7).
 
-Reads top to bottom: the config, then :class:`SAC`, which owns the twin critics, their targets,
-the optimisers and the temperature, and performs one :meth:`SAC.update` on a batch from
-:class:`melacli.train.replay.ReplayBuffer`. The tanh-Gaussian policy's sample and log-prob and
-the three losses (:func:`critic_loss`, :func:`actor_loss` with :func:`smoothing_loss`,
-:func:`alpha_loss`) are in :mod:`melacli.train.losses`; the device, allocator and fused-Adam
-step in :mod:`melacli.train.optim`.
+The config is :class:`melacli.train.sacconfig.SACConfig` (re-exported here). :class:`SAC`
+owns the twin critics, their targets, the optimisers and the temperature, and performs one
+:meth:`SAC.update` on a batch from :class:`melacli.train.replay.ReplayBuffer`. The
+tanh-Gaussian policy's sample and log-prob and the losses (:func:`critic_loss`,
+:func:`actor_loss` with :func:`smoothing_loss`, :func:`alpha_loss`, the gate's
+:func:`gate_balance_loss`) are in :mod:`melacli.train.losses`; the device, allocator and
+fused-Adam step in :mod:`melacli.train.optim`.
 
 Batches are dicts of tensors: ``obs`` (B, obs_dim), ``action`` (B, act_dim) in [-1, 1],
 ``reward`` (B,), ``next_obs`` (B, obs_dim), ``done`` (B,) = 1.0 only on a *true* termination
@@ -18,13 +19,11 @@ import contextlib
 import copy
 import math
 from collections.abc import Iterable, Iterator
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
-from pydantic import Field, model_validator
 
-from melacli.config import StrictModel
 from melacli.env import layout
 from melacli.env.robot import ACTION_HIGH, ACTION_LOW
 from melacli.nets import Actor, TwinQ, build_actor
@@ -35,128 +34,14 @@ from melacli.train.losses import (
     alpha_loss,
     alpha_loss_grad,
     critic_loss,
+    gate_balance_loss,
     sample_action,
     smoothing_loss,
 )
 from melacli.train.optim import adam_step, clear_grads, resolve_device, tune_cpu_allocator
+from melacli.train.sacconfig import Hidden, SACConfig
 
-Hidden = tuple[Annotated[int, Field(ge=1, le=16384)], ...]
-"""Hidden layer sizes: each 1 to 16384 units."""
-
-
-class SACConfig(StrictModel):
-    """SAC hyper-parameters (table S7 and the first author's logs)."""
-
-    lr: float = Field(default=3e-4, gt=0, le=1.0, description="Adam learning rate (all networks)")
-    weight_decay: float = Field(
-        default=1e-6, ge=0, le=1.0, description="Adam L2 weight decay on actor and critic weights"
-    )
-    gamma: float = Field(
-        default=0.987, gt=0, lt=1, description="discount factor per 25 Hz policy step"
-    )
-    tau: float = Field(default=0.001, gt=0, le=1, description="soft target update rate (Polyak)")
-    batch_size: int = Field(
-        default=128, ge=1, le=1 << 17, description="samples per gradient update"
-    )
-    buffer_size: int = Field(
-        default=1_000_000, ge=1, le=100_000_000, description="replay buffer capacity (transitions)"
-    )
-    warmup: int = Field(
-        default=10_000, ge=0, description="transitions collected with random actions before updates"
-    )
-    log_std_min: float = Field(
-        default=math.log(0.2),
-        ge=-20,
-        le=2,
-        description="lower bound of the policy log-std (ln 0.2)",
-    )
-    log_std_max: float = Field(
-        default=math.log(0.5),
-        ge=-20,
-        le=2,
-        description="upper bound of the policy log-std (ln 0.5)",
-    )
-    smoothing_coef: float = Field(
-        default=2.0,
-        ge=0,
-        description="weight of the smoothing loss J = ||mu(s) - q||_2 (eq. 1); 0 = off",
-    )
-    warmup_actions: Literal["uniform", "policy"] = Field(
-        default="uniform",
-        description="warm-up actions: uniform in [-1, 1] or the (initial) policy's own samples",
-    )
-    actor_delay: int = Field(
-        default=0,
-        ge=0,
-        description="first updates that train the critics only (actor and temperature frozen)",
-    )
-    prior_coef: float = Field(
-        default=0.0,
-        ge=0,
-        le=1e4,
-        description="weight of the prior term: mean squared distance (summed over the 12 "
-        "actions) of the deterministic action from the initial actor's (0: off, the paper)",
-    )
-    prior_updates: int = Field(
-        default=0,
-        ge=0,
-        description="actor updates over which prior_coef falls linearly to 0 (0: constant)",
-    )
-    init_alpha: float = Field(default=0.1, gt=0, le=100, description="initial entropy temperature")
-    target_entropy: float | None = Field(
-        default=None, description="entropy target of the temperature loss; None = -act_dim"
-    )
-    updates_per_step: float = Field(
-        default=1.0,
-        gt=0,
-        le=64,
-        description="gradient updates per environment step (UTD, may be < 1)",
-    )
-    actor_hidden: Hidden = Field(
-        default=(256, 256), min_length=1, description="expert network hidden sizes"
-    )
-    gate_hidden: Hidden = Field(
-        default=(128, 128), min_length=1, description="gating network hidden sizes"
-    )
-    actor_lr_scale: float = Field(
-        default=1.0,
-        gt=0,
-        le=100,
-        description="the actor's (experts') learning rate as a multiple of lr (critics: lr)",
-    )
-    gate_lr_scale: float = Field(
-        default=1.0, gt=0, le=100, description="the gate's learning rate as a multiple of lr"
-    )
-    gate_balance: float = Field(
-        default=0.0,
-        ge=0,
-        le=100,
-        description="weight of the gate's load-balancing loss, KL(batch-mean gate || uniform) "
-        "in nats (0: off, the paper)",
-    )
-    critic_hidden: Hidden = Field(
-        default=(256, 256), min_length=1, description="hidden sizes of each Q network"
-    )
-    autocast_bf16: bool = Field(
-        default=False, description="run forward/backward under bf16 autocast (fp32 master weights)"
-    )
-    fused_adam: bool = Field(default=True, description="use the fused Adam kernel where available")
-    device: str = Field(default="cpu", description="torch device: cpu or cuda[:N]")
-
-    @model_validator(mode="after")
-    def _check_log_std_bounds(self) -> SACConfig:
-        if not self.log_std_min < self.log_std_max:
-            raise ValueError(f"log_std_min ({self.log_std_min}) must be below log_std_max")
-        # the squashed Gaussian's entropy is at most act_dim * (log_std_max + ln sqrt(2 pi e));
-        # a target above that can never be met and the temperature grows without bound
-        top = layout.ACT_DIM * (self.log_std_max + 0.5 * math.log(2 * math.pi * math.e))
-        target = -float(layout.ACT_DIM) if self.target_entropy is None else self.target_entropy
-        if target >= top:
-            raise ValueError(
-                f"target_entropy {target:g} is unreachable with log_std_max {self.log_std_max:g} "
-                f"(entropy at most {top:.1f} nats): set sac.target_entropy below {top - 2:.0f}"
-            )
-        return self
+__all__ = ["SAC", "SACConfig", "Hidden", "make_actor", "gate_balance_loss"]
 
 
 def make_actor(cfg: SACConfig, arch: str, n_experts: int = 8, seed: int | None = None) -> Actor:
@@ -188,13 +73,6 @@ def _actor_groups(actor: Actor, cfg: SACConfig) -> list[dict[str, Any]]:
     rest = [p for p in actor.parameters() if id(p) not in ids]
     gate_lr = cfg.lr * cfg.gate_lr_scale
     return [{"params": rest, "lr": lr}, {"params": list(gate.parameters()), "lr": gate_lr}]
-
-
-def gate_balance_loss(gate: torch.Tensor) -> torch.Tensor:
-    """KL(mean_b gate || uniform) = sum_n g_n log(N g_n) (nats, >= 0) of a (B, N) gate batch:
-    0 when the experts are used equally over the batch, log N when one takes all of it."""
-    g = gate.float().mean(0)
-    return torch.sum(g * torch.log(g.clamp_min(1e-12) * g.shape[-1]))
 
 
 def _adam(
