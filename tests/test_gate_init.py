@@ -208,9 +208,88 @@ def test_steering_copies_are_fitted_to_the_turning_references(one_torch_thread) 
     for n in range(8):
         actor.load_expert(n, tr.net)
     g = gi.GateInitConfig(mode="skills", steer=True, steer_turn=1.0, steer_samples=400)
-    fit = gi.fit_steering_copies(actor, g, cfg, tr, seed=0)
+    (left, right), fit = gi.fit_steering_copies(actor, g, cfg, tr, seed=0)
     assert fit["gate_init/steer_left_loss_end"] < fit["gate_init/steer_left_loss_start"]
     bank = actor.experts
     assert not torch.equal(bank.weights[0][4], bank.weights[0][6])
     assert not torch.equal(bank.weights[0][4], bank.weights[0][5])
     assert torch.equal(bank.weights[0][6], bank.weights[0][7])
+    # the returned networks are the copies now in slots 4 and 5
+    assert torch.equal(left.net.layers[0].weight.T, bank.weights[0][4])
+    assert torch.equal(right.net.layers[0].weight.T, bank.weights[0][5])
+    assert not any(p.requires_grad for p in right.parameters())
+
+
+def test_steering_rollouts_drive_the_gate_fit_with_the_side_copy(one_torch_thread) -> None:
+    """With steering copies the gate-fit rollout uses them for goals beyond steer_deg: the
+    states differ from the plain switch's (which never turns) and are still deterministic."""
+    cfg = load_run_config("cotrain", "quick").env
+    fr, _ = load_policy("fall-recovery")
+    tr, _ = load_policy("trotting")
+    g = gi.GateInitConfig(mode="skills", samples=300, steer=True, steer_deg=5.0)
+    plain, _ = gi.collect(cfg, fr, tr, g, seed=3)
+    spin_l, spin_r = _turning_policy(1.0), _turning_policy(-1.0)
+    steered, labels = gi.collect(cfg, fr, tr, g, seed=3, steering=(spin_l, spin_r))
+    again, _ = gi.collect(cfg, fr, tr, g, seed=3, steering=(spin_l, spin_r))
+    assert np.array_equal(steered, again)
+    assert not np.array_equal(steered, plain)
+    assert spin_l.calls + spin_r.calls > 0
+
+
+class _turning_policy(torch.nn.Module):
+    """A stand-in steering copy: a constant hip-roll action, counting its calls."""
+
+    def __init__(self, roll: float) -> None:
+        super().__init__()
+        self.roll, self.calls = roll, 0
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, None, None]:
+        self.calls += 1
+        a = torch.zeros(obs.shape[0], 12)
+        a[:, 0::3] = 0.5 * self.roll
+        return a, None, None
+
+
+def test_spin_reference_sweeps_the_feet_sideways_through_the_hip_roll() -> None:
+    """spin (rad/s) moves each stance foot sideways by the arc the trunk turns through above
+    it, sweep = stride_gain * spin * stance time * hip x: a front foot from +sweep/2 to
+    -sweep/2, a hind foot (hip x < 0) the other way; the foot's height and fore-aft position
+    are those of the planar reference."""
+    from melacli.env import robot
+    from melacli.env.config import GaitConfig
+    from melacli.env.gait import ReferenceGait, leg_fk
+
+    g = ReferenceGait(GaitConfig())
+    spin = 1.0
+    sweep = g.cfg.stride_gain * spin * 0.5 * g.period * robot.HIP_X_OFFSET
+
+    def feet(phase: float, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q = g.joint_reference(phase, 0.0, s)
+        x, z_plane = leg_fk(q[1::3], q[2::3])  # in the leg plane tilted by the roll q0
+        return x, -z_plane * np.sin(q[0::3]), z_plane * np.cos(q[0::3])  # roll about +x
+
+    # phase 0: FL (front) and HR (hind) start stance, FR and HL start swing
+    x, y, z = feet(0.0, spin)
+    assert y[0] == pytest.approx(sweep / 2, abs=1e-9)
+    assert y[3] == pytest.approx(-sweep / 2, abs=1e-9)
+    assert y[1] == pytest.approx(-sweep / 2, abs=1e-9)  # FR ended its stance on the right
+    x0, z0 = leg_fk(*(g.joint_reference(0.0)[k::3] for k in (1, 2)))
+    assert np.allclose(x, x0, atol=1e-9) and np.allclose(z, z0, atol=1e-9)
+    _, y_mid, _ = feet(0.25, spin)  # mid-stance of FL / HR: under the hip
+    assert y_mid[0] == pytest.approx(0.0, abs=1e-12) and y_mid[3] == pytest.approx(0.0, abs=1e-12)
+    # the right turn mirrors the left one; no spin keeps the roll at 0 (the planar reference)
+    q_left, q_right = g.joint_reference(0.1, 0.0, spin), g.joint_reference(0.1, 0.0, -spin)
+    assert np.allclose(q_right[0::3], -q_left[0::3]) and np.allclose(q_right[1::3], q_left[1::3])
+    assert np.allclose(g.joint_reference(0.3, 0.0, 0.0)[0::3], 0.0)
+    assert np.allclose(g.joint_reference(0.3, 0.7, 0.0), g._turning_reference(0.3, 0.7))
+    assert math.degrees(float(np.abs(q_left[0::3]).max())) < robot.JOINT_RANGE_DEG["HipX"][1]
+
+
+def test_steer_split_width_and_floor() -> None:
+    goal = torch.tensor([[2.0, 0.0], [1.0, 1.0]])  # ahead, 45 deg left
+    wide = gi.steer_split(goal, 4, 20.0, width_deg=10.0, floor=0.05)
+    sharp = gi.steer_split(goal, 4, 20.0, width_deg=5.0, floor=0.02)
+    # ahead: floor + 0.8 (0.83) * sigmoid(-20 / width)
+    assert float(wide[0, 0]) == pytest.approx(0.05 + 0.8 / (1 + math.exp(2.0)), abs=1e-6)
+    assert float(sharp[0, 0]) == pytest.approx(0.02 + 0.83 / (1 + math.exp(4.0)), abs=1e-6)
+    assert float(sharp[1, 0]) > float(wide[1, 0]) > 0.6

@@ -24,6 +24,8 @@ PAIR_OFFSET = np.array([0.0, 0.5, 0.5, 0.0])
 """Phase offset of each leg (FL, FR, HL, HR): the diagonal pairs move together."""
 LEFT_LEGS = (0, 2)
 """Indices of the left legs (FL, HL) in leg order."""
+HIP_X = (robot.HIP_X_OFFSET, robot.HIP_X_OFFSET, -robot.HIP_X_OFFSET, -robot.HIP_X_OFFSET)
+"""Fore-aft position of each leg's hip relative to the trunk centre (m), leg order."""
 
 
 def leg_fk(q1: np.ndarray, q2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -75,16 +77,22 @@ class ReferenceGait:
         z = np.where(stance, 0.0, self.cfg.swing_height * np.sin(np.pi * s))
         return self.x0 + x, self.z0 + z
 
-    def joint_reference(self, phase: float, turn: float = 0.0) -> np.ndarray:
+    def joint_reference(self, phase: float, turn: float = 0.0, spin: float = 0.0) -> np.ndarray:
         """(12,) joint references (rad) at ``phase`` in [0, 1).
 
         ``turn`` steers by differential stride: the left legs' step length is scaled by
         ``1 - turn`` and the right legs' by ``1 + turn`` (> 0 turns left; above 1 the left feet
         step backwards). Replayed open loop with the default gait: turn 0.5, 1.0, 1.5 gave
-        +0.24, +0.47, +0.77 rad/s at 0.25, 0.12, 0.08 m/s (3 episodes each, no falls).
+        +0.24, +0.47, +0.77 rad/s at 0.25, 0.12, 0.08 m/s (3 episodes each, no falls); beyond
+        that it saturates and falls (turn 2.0: 0.68 rad/s; 2.5: 3 falls in 3).
+
+        ``spin`` (rad/s, > 0 left) steers by lateral steps: in stance each foot sweeps sideways
+        by the arc the trunk turns through above it (``spin * stance time * hip x``; front feet
+        to the right and hind feet to the left for a left turn) and swings back, through the
+        hip roll (:meth:`_leg_reference_3d`).
         """
-        if turn:
-            return self._turning_reference(phase, turn)
+        if turn or spin:
+            return self._turning_reference(phase, turn, spin)
         # Legs with the same PAIR_OFFSET share a phase, so two scalar IK solves in plain
         # Python serve the four legs (the formulas of foot_targets and leg_ik).
         out = np.zeros(12)
@@ -95,18 +103,48 @@ class ReferenceGait:
                 out[3 * leg + 2] = q2
         return out
 
-    def _turning_reference(self, phase: float, turn: float) -> np.ndarray:
+    def _turning_reference(self, phase: float, turn: float, spin: float = 0.0) -> np.ndarray:
         out = np.zeros(12)
+        stance_s = 0.5 * self.period
         for leg, off in enumerate(PAIR_OFFSET):
             scale = 1.0 - turn if leg in LEFT_LEGS else 1.0 + turn
-            q1, q2 = self._leg_reference((phase + float(off)) % 1.0, scale)
+            p = (phase + float(off)) % 1.0
+            if spin:
+                # the sideways sweep of a foot under a trunk turning at `spin` during stance
+                sweep = self.cfg.stride_gain * spin * stance_s * HIP_X[leg]
+                q0, q1, q2 = self._leg_reference_3d(p, scale, sweep)
+                out[3 * leg] = q0
+            else:
+                q1, q2 = self._leg_reference(p, scale)
             out[3 * leg + 1] = q1
             out[3 * leg + 2] = q2
         return out
 
+    def _leg_reference_3d(self, p: float, scale: float, sweep: float) -> tuple[float, float, float]:
+        """Hip roll, hip pitch and knee (rad) of a leg at leg phase ``p`` whose step length is
+        scaled by ``scale`` and whose foot sweeps ``sweep`` m sideways in stance (from
+        +sweep/2 to -sweep/2, back along a cosine in swing). The hip roll tilts the leg's
+        plane to reach the lateral offset; the pitch and knee solve the planar problem in that
+        plane (the small lateral offset of the pitch axis from the roll axis is ignored)."""
+        half = sweep / 2
+        if p < 0.5:
+            y = half - 2 * half * (p / 0.5)
+        else:
+            y = -half + 2 * half * (1 - math.cos(math.pi * (p - 0.5) / 0.5)) / 2
+        x, z = self._foot_xz(p, scale)
+        q0 = math.atan2(y, -z)  # roll about +x moves a hanging foot to +y
+        q1, q2 = self._planar_ik(x, -math.hypot(y, z))
+        return q0, q1, q2
+
     def _leg_reference(self, p: float, scale: float = 1.0) -> tuple[float, float]:
         """Hip pitch and knee (rad) of a leg at leg phase ``p`` in [0, 1), its step length
         scaled by ``scale``."""
+        x, z = self._foot_xz(p, scale)
+        return self._planar_ik(x, z)
+
+    def _foot_xz(self, p: float, scale: float) -> tuple[float, float]:
+        """Foot (x, z) relative to the hip pitch axis (m) at leg phase ``p``, step length scaled
+        by ``scale`` (the scalar form of :meth:`foot_targets`)."""
         half = self.step_length * scale / 2
         if p < 0.5:
             s = p / 0.5
@@ -116,8 +154,11 @@ class ReferenceGait:
             s = (p - 0.5) / 0.5
             x = -half + 2 * half * (1 - math.cos(math.pi * s)) / 2
             z = self.cfg.swing_height * math.sin(math.pi * s)
-        x += self.x0
-        z += self.z0
+        return x + self.x0, z + self.z0
+
+    @staticmethod
+    def _planar_ik(x: float, z: float) -> tuple[float, float]:
+        """The scalar form of :func:`leg_ik`: hip pitch and knee (rad) for the foot at (x, z)."""
         l1, l2 = robot.UPPER_LEG, robot.LOWER_LEG
         c2 = min(1.0, max(-1.0, (x * x + z * z - l1 * l1 - l2 * l2) / (2 * l1 * l2)))
         q2 = math.acos(c2)

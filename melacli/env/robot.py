@@ -43,6 +43,7 @@ TOTAL_MASS = 40.0  # kg
 UPPER_LEG = 0.33  # m
 LOWER_LEG = 0.34  # m
 BODY_SIZE = (0.85, 0.30, 0.30)  # m, L x W x H
+HIP_X_OFFSET = 0.33  # m, hips ahead of / behind the trunk centre (robots/jueying/jueying.xml)
 
 
 def _per_joint(table: dict[str, tuple[float, float]] | dict[str, float]) -> np.ndarray:

@@ -69,11 +69,32 @@ class GateInitConfig(StrictModel):
         "reference trot steering left / right by differential stride of this factor "
         "(ReferenceGait.joint_reference turn; 0: off, copies stay the trotting expert)",
     )
+    steer_spin: float = Field(
+        0.0,
+        ge=0,
+        le=3.0,
+        description="with steer: the steering copies' reference also steps sideways for a trunk "
+        "turning at this rate (rad/s; ReferenceGait.joint_reference spin; 0: off)",
+    )
     steer_samples: int = Field(
         20_000, ge=1, le=2_000_000, description="states of each steering copy's fit"
     )
     steer_deg: float = Field(
         20.0, gt=0, le=180, description="goal bearing (deg) at which a steering copy leads"
+    )
+    steer_max: float = Field(
+        0.85, gt=0.5, le=0.99, description="weight share a steering copy takes far to its side"
+    )
+    steer_collect: bool = Field(
+        False,
+        description="with steering copies: drive the gate fit's rollouts with the side's copy "
+        "when the goal is beyond steer_deg (the fit then sees turning states)",
+    )
+    steer_width_deg: float = Field(
+        10.0, gt=0, le=90, description="width of the steering copies' sigmoid in bearing (deg)"
+    )
+    steer_floor: float = Field(
+        0.05, ge=0, le=0.1, description="weight share a steering copy keeps away from its side"
     )
     fallen_tilt_deg: float = Field(
         30.0, gt=0, le=180, description="the switch uses fall recovery above this trunk tilt"
@@ -100,12 +121,19 @@ def collect(
     trotting: torch.nn.Module,
     cfg: GateInitConfig,
     seed: int,
+    steering: tuple[torch.nn.Module, torch.nn.Module] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Roll out the switch between the two experts on ``env_cfg``'s task.
+
+    With ``steering`` (the fitted left and right steering copies), an upright robot whose goal
+    lies more than ``steer_deg`` to one side is driven by that side's copy instead of the
+    trotting expert, so the fit also sees the states of turning (yaw rates, sideways steps)
+    that the gate will meet once it steers.
 
     Returns (observations (N, 25) float32, labels (N,) int64: 0 = fall recovery, 1 = trotting).
     Deterministic in ``seed``.
     """
+    from melacli.env import layout
     from melacli.env.locomotion import LocomotionEnv
 
     env = LocomotionEnv(env_cfg.task, env_cfg)
@@ -119,6 +147,11 @@ def collect(
             env.physics.tilt(), float(env.physics.base_pos()[2]), cfg, env_cfg.target_height
         )
         net = fall_recovery if fallen else trotting
+        if steering is not None and not fallen:
+            gx, gy = (float(v) for v in obs[layout.FIELDS["goal"]])
+            bearing = math.degrees(math.atan2(gy, gx))
+            if abs(bearing) > cfg.steer_deg:
+                net = steering[0] if bearing > 0 else steering[1]
         mean = net(torch.from_numpy(obs)[None])[0][0].double().numpy()
         obs_list.append(obs)
         labels.append(0 if fallen else 1)
@@ -146,21 +179,38 @@ def skill_targets(alpha0: torch.Tensor, labels: torch.Tensor, half: int) -> torc
     return t / t.sum(-1, keepdim=True)
 
 
-def steer_split(goal_xy: torch.Tensor, half: int, steer_deg: float) -> torch.Tensor:
+def steer_split(
+    goal_xy: torch.Tensor,
+    half: int,
+    steer_deg: float,
+    width_deg: float = 10.0,
+    floor: float = 0.05,
+    top: float = 0.85,
+) -> torch.Tensor:
     """(B, 2) goals in the heading frame -> (B, half) split of a group's weight over its copies:
-    copy 0 leads (up to 0.85) for goals left of ``steer_deg``, copy 1 for goals right of it, the
-    rest share what is left; straight ahead neither steering copy leads. Needs ``half >= 3``."""
+    copy 0 leads (up to ``top``) for goals left of ``steer_deg``, copy 1 for goals right of it
+    (a sigmoid of ``width_deg`` in bearing above a ``floor`` share), the rest share what is
+    left; straight ahead neither steering copy leads. Needs ``half >= 3``."""
     bearing = torch.rad2deg(torch.atan2(goal_xy[:, 1], goal_xy[:, 0]))
-    left = 0.05 + 0.8 * torch.sigmoid((bearing - steer_deg) / 10.0)
-    right = 0.05 + 0.8 * torch.sigmoid((-bearing - steer_deg) / 10.0)
+    lead = top - floor
+    left = floor + lead * torch.sigmoid((bearing - steer_deg) / width_deg)
+    right = floor + lead * torch.sigmoid((-bearing - steer_deg) / width_deg)
     rest = ((1.0 - left - right) / (half - 2)).clamp_min(0.0)
     split = torch.cat([left[:, None], right[:, None], rest[:, None].expand(-1, half - 2)], -1)
     return split / split.sum(-1, keepdim=True)
 
 
-def steer_targets(goal_xy: torch.Tensor, labels: torch.Tensor, half: int, steer_deg: float):
+def steer_targets(
+    goal_xy: torch.Tensor,
+    labels: torch.Tensor,
+    half: int,
+    steer_deg: float,
+    width_deg: float = 10.0,
+    floor: float = 0.05,
+    top: float = 0.85,
+) -> torch.Tensor:
     """(B, N) fit targets with :func:`steer_split` inside the labelled group."""
-    split = steer_split(goal_xy, half, steer_deg)
+    split = steer_split(goal_xy, half, steer_deg, width_deg, floor, top)
     zero = torch.zeros_like(split)
     fr = (labels == 0)[:, None]
     return torch.cat([torch.where(fr, split, zero), torch.where(fr, zero, split)], -1)
@@ -192,7 +242,9 @@ def fit_skills(
             from melacli.env import layout
 
             goal = x[:, layout.FIELDS["goal"]]
-            target = steer_targets(goal, y, half, cfg.steer_deg)
+            target = steer_targets(
+                goal, y, half, cfg.steer_deg, cfg.steer_width_deg, cfg.steer_floor, cfg.steer_max
+            )
         else:
             target = skill_targets(actor.gate_weights(x), y, half)
 
@@ -241,19 +293,23 @@ def initialise(
         return {}
     if cfg.mode == "skills":
         figures: dict[str, float] = {}
-        if cfg.steer and cfg.steer_turn > 0:
-            figures |= fit_steering_copies(actor, cfg, env_cfg, trotting, seed)
-        obs, labels = collect(env_cfg, fall_recovery, trotting, cfg, seed)
+        steering = None
+        if cfg.steer and (cfg.steer_turn > 0 or cfg.steer_spin > 0):
+            copies, fit = fit_steering_copies(actor, cfg, env_cfg, trotting, seed)
+            figures |= fit
+            steering = copies if cfg.steer_collect else None
+        obs, labels = collect(env_cfg, fall_recovery, trotting, cfg, seed, steering)
         return figures | fit_skills(actor, obs, labels, cfg, seed)
     return {}
 
 
 def fit_steering_copies(
     actor: Any, cfg: GateInitConfig, env_cfg: EnvConfig, trotting: Any, seed: int
-) -> dict[str, float]:
+) -> tuple[tuple[Any, Any], dict[str, float]]:
     """Replace trotting copies N/2 and N/2 + 1 by the trotting expert fitted (as in
-    :mod:`melacli.train.imitation`) to the reference trot steering left (``+steer_turn``) and
-    right (``-steer_turn``); returns each fit's start and end loss."""
+    :mod:`melacli.train.imitation`) to the reference trot steering left (``+steer_turn``,
+    ``+steer_spin``) and right (the negatives); returns the two fitted networks (left,
+    right; eval mode, no gradients) and each fit's start and end loss."""
     import copy
 
     from melacli.train.imitation import ImitationConfig, fit_actor
@@ -262,12 +318,17 @@ def fit_steering_copies(
     trot_env = env_cfg.model_copy(update={"task": "trotting"})
     icfg = ImitationConfig(samples=cfg.steer_samples)
     out: dict[str, float] = {}
-    for slot, side, turn in ((half, "left", cfg.steer_turn), (half + 1, "right", -cfg.steer_turn)):
+    fitted: list[Any] = []
+    sides = ((half, "left", 1.0), (half + 1, "right", -1.0))
+    for slot, side, sign in sides:
         expert = copy.deepcopy(trotting).train()
         for p in expert.parameters():
             p.requires_grad_(True)
-        fit = fit_actor(expert, icfg, trot_env, seed + slot, turn)
+        fit = fit_actor(
+            expert, icfg, trot_env, seed + slot, sign * cfg.steer_turn, sign * cfg.steer_spin
+        )
         actor.load_expert(slot, expert.net)
         out[f"gate_init/steer_{side}_loss_start"] = fit["imitation/loss_start"]
         out[f"gate_init/steer_{side}_loss_end"] = fit["imitation/loss_end"]
-    return out
+        fitted.append(expert.eval().requires_grad_(False))
+    return (fitted[0], fitted[1]), out

@@ -45,11 +45,11 @@ class ImitationConfig(StrictModel):
 
 
 def collect(
-    env_cfg: EnvConfig, cfg: ImitationConfig, seed: int, turn: float = 0.0
+    env_cfg: EnvConfig, cfg: ImitationConfig, seed: int, turn: float = 0.0, spin: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Replay the reference gait (steering by ``turn``, see ``ReferenceGait.joint_reference``)
-    with noise; returns (observations (N, 25) float32 as the task masks them, target actions
-    (N, 12) in (-1, 1))."""
+    """Replay the reference gait (steering by ``turn`` and ``spin``, see
+    ``ReferenceGait.joint_reference``) with noise; returns (observations (N, 25) float32 as
+    the task masks them, target actions (N, 12) in (-1, 1))."""
     from melacli.env.locomotion import LocomotionEnv
 
     env = LocomotionEnv(env_cfg.task, env_cfg)
@@ -61,7 +61,7 @@ def collect(
     episode = 0
     while len(obs_list) < cfg.samples:
         target = np.clip(
-            amap.to_action(gait.joint_reference(env.phase + cfg.lead_s / gait.period, turn)),
+            amap.to_action(gait.joint_reference(env.phase + cfg.lead_s / gait.period, turn, spin)),
             -0.995,
             0.995,
         )
@@ -102,12 +102,17 @@ def minibatch_fit(
 
 
 def fit_actor(
-    actor: torch.nn.Module, cfg: ImitationConfig, env_cfg: EnvConfig, seed: int, turn: float = 0.0
+    actor: torch.nn.Module,
+    cfg: ImitationConfig,
+    env_cfg: EnvConfig,
+    seed: int,
+    turn: float = 0.0,
+    spin: float = 0.0,
 ) -> dict[str, Any]:
-    """Fit ``actor``'s deterministic action to the reference gait (steering by ``turn``) in
-    place; returns figures (``imitation/loss_start``, ``imitation/loss_end``: mean squared
-    action error, and ``imitation/samples``). Deterministic in ``seed``."""
-    obs, target = collect(env_cfg, cfg, seed, turn)
+    """Fit ``actor``'s deterministic action to the reference gait (steering by ``turn`` and
+    ``spin``) in place; returns figures (``imitation/loss_start``, ``imitation/loss_end``: mean
+    squared action error, and ``imitation/samples``). Deterministic in ``seed``."""
+    obs, target = collect(env_cfg, cfg, seed, turn, spin)
     x, y = torch.from_numpy(obs), torch.from_numpy(target)
 
     def loss_of(idx: torch.Tensor) -> torch.Tensor:
