@@ -255,3 +255,21 @@ def test_parameter_errors_are_one_line_and_list_the_choices() -> None:
         select("all", ["bogus=1"])
     chosen = dict((s.name, p) for s, p in select("all", ["scale=1.3", "episode_s=2"]))
     assert chosen["mass"].scale == 1.3 and chosen["flat"].episode_s == 2
+
+
+def test_turning_rate_is_the_mean_yaw_rate_until_the_turn_is_nearly_done() -> None:
+    """A heading ramp at +1.5 rad/s to +90 deg, a hold, then -1.0 rad/s from the switch at 6 s:
+    the turning rates are the ramps' slopes (not the phase means, which the holds dilute), and
+    a turn that stops short of 90 % of the angle has none."""
+    from melacli.eval.scenarios.locomotion import _turn_rate
+
+    t = np.round(np.arange(0, 12.0001, 0.04), 10)
+    left = np.minimum(1.5 * t, math.pi / 2)
+    right = np.where(t > 6.0, np.maximum(-1.0 * (t - 6.0), -math.pi / 2), 0.0)
+    yaw = left + right
+    rows_l = (t > 1e-9) & (t <= 6.0 + 1e-9)
+    rows_r = (t > 6.0 + 1e-9) & (t <= 12.0 + 1e-9)
+    assert _turn_rate(t, yaw, 0.0, rows_l, math.pi / 2) == pytest.approx(1.5, abs=1e-9)
+    assert _turn_rate(t, yaw, 6.0, rows_r, -math.pi / 2) == pytest.approx(-1.0, abs=1e-9)
+    short = np.minimum(1.5 * t, 0.8 * math.pi / 2)
+    assert math.isnan(_turn_rate(t, short, 0.0, rows_l, math.pi / 2))

@@ -94,6 +94,26 @@ class SteeringParams(ScenarioParams):
     max_drift_m: float = Field(0.75, gt=0, description="max trunk displacement (m)")
 
 
+TURN_REACH = 0.9
+"""Share of the commanded heading change that ends a turn for the turning rate."""
+
+
+def _turn_rate(t: np.ndarray, yaw: np.ndarray, t0: float, rows: np.ndarray, change: float) -> float:
+    """Mean yaw rate (rad/s) of a turn by ``change`` (rad, signed) that starts at ``t0``: the
+    heading change up to the first step of ``rows`` where it reaches ``TURN_REACH * change``,
+    over the time taken; NaN if it never does. ``yaw`` is unwrapped (rad), one per step."""
+    idx = np.flatnonzero(rows)
+    if not len(idx):
+        return float("nan")
+    start = idx[0] - 1 if idx[0] > 0 else idx[0]
+    turned = (yaw[idx] - yaw[start]) * math.copysign(1.0, change)
+    hit = np.flatnonzero(turned >= TURN_REACH * abs(change))
+    if not len(hit):
+        return float("nan")
+    k = idx[hit[0]]
+    return float((yaw[k] - yaw[start]) / (t[k] - (t[start] if start != idx[0] else t0)))
+
+
 class SteeringOnSpot(Scenario):
     """A target ``radius_m`` away at ``angle_deg`` to the left; at ``switch_s`` it jumps to
     ``angle_deg`` to the right of the heading the robot then has (fig. S4A, S6)."""
@@ -117,13 +137,21 @@ class SteeringOnSpot(Scenario):
         return state["right_goal"]
 
     def _phase_figures(self, tr: em.Trace, p: SteeringParams) -> dict[str, float]:
+        """Per phase (left, right): the mean and peak yaw rate over the phase, the turning
+        rate (the heading change until it first reaches ``TURN_REACH`` of ``angle_deg``,
+        divided by the time it took: the "average turning velocity" of the paper's fig. S6;
+        NaN when the turn never got that far), the heading error at the end; and the drift."""
         t, yaw_rate = tr["time"], tr["yaw_rate"]
+        yaw = np.unwrap(tr["rpy"][:, 2]) if len(tr) else np.zeros(0)
         out: dict[str, float] = {}
         last = 0.5
         for name, lo, hi in (("left", 0.0, p.switch_s), ("right", p.switch_s, p.episode_s)):
             rows = (t > lo + 1e-9) & (t <= hi + 1e-9)
             end = rows & (t > hi - last)
             out[f"yaw_rate_{name}_rad_s"] = float(yaw_rate[rows].mean()) if rows.any() else 0.0
+            out[f"turn_rate_{name}_rad_s"] = _turn_rate(
+                t, yaw, lo, rows, (1.0 if name == "left" else -1.0) * math.radians(p.angle_deg)
+            )
             peak = yaw_rate[rows]
             out[f"peak_yaw_rate_{name}_rad_s"] = (
                 float(peak[np.argmax(np.abs(peak))]) if rows.any() else 0.0
