@@ -49,6 +49,10 @@ def connected(address: str | None = None, local_cpus: int | None = None) -> Iter
     }
     if address is None:
         kwargs["num_cpus"] = local_cpus
+        # Ray starts its workers at nice 15, so on a shared machine a sweep's runs yield to
+        # everything else (measured: two cotrain runs at ~47 % CPU each beside one nice-19
+        # process at 96 %); the local Ray's workers run at this process's priority instead
+        kwargs["_system_config"] = {"worker_niceness": 0}  # an increment: 0 keeps ours
     try:
         ray.init(address=address, **kwargs)
     except ConnectionError as e:
