@@ -273,3 +273,43 @@ def test_turning_rate_is_the_mean_yaw_rate_until_the_turn_is_nearly_done() -> No
     assert _turn_rate(t, yaw, 6.0, rows_r, -math.pi / 2) == pytest.approx(-1.0, abs=1e-9)
     short = np.minimum(1.5 * t, 0.8 * math.pi / 2)
     assert math.isnan(_turn_rate(t, short, 0.0, rows_l, math.pi / 2))
+
+
+@pytest.mark.parametrize(
+    ("direction", "axis", "sign"), [("left", 1, 1.0), ("right", 1, -1.0), ("front", 0, 1.0)]
+)
+def test_push_is_force_n_on_the_trunk_for_exactly_duration_s(direction, axis, sign) -> None:
+    """200 N on the trunk from 0.12 s for 0.2 s (5 policy steps, 200 physics steps), along the
+    heading frame's axis; nothing before or after; the trunk's speed along the push grows."""
+    s, p, env, state = make("push", ["at_s=0.12", "episode_s=1.0", f"direction={direction}"])
+    d = env.physics.data
+    trunk = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_BODY, robot.TRUNK_BODY)
+    pol = BaselineController()
+    pol.reset(env)
+    pushed, v_before, v_after = [], 0.0, 0.0
+    angle = {"left": 90.0, "right": -90.0, "front": 0.0}[direction]
+    want = np.zeros(6)
+    for k in range(int(round(1.0 / env.period))):
+        if k == 3:  # the heading at the push's start fixes its direction
+            a = env.physics.yaw() + math.radians(angle)
+            want[:2] = 200.0 * np.array([math.cos(a), math.sin(a)])
+            v_before = float(d.qvel[axis])
+        s.hook(env, env.t, p, state)
+        f = d.xfrc_applied[trunk].copy()
+        if np.any(f != 0):
+            pushed.append(k)
+            np.testing.assert_allclose(f, want, atol=1e-9)
+        a, _ = pol.act(np.zeros(25, np.float32), env)
+        env.step(a)
+        if k == 7:
+            v_after = float(d.qvel[axis])
+    assert pushed == [3, 4, 5, 6, 7]  # t in [0.12, 0.32)
+    assert sign * (v_after - v_before) > 0.2  # 40 N s on 40 kg, less what the feet hold
+
+
+def test_push_while_turning_keeps_the_goal_to_the_left() -> None:
+    s, p, env, _ = make("push", ["turning=true", "turn_deg=60"])
+    g = s.goal_at(env, 0.0, p, {})
+    delta = g - env.physics.base_pos()[:2]
+    bearing = math.degrees(math.atan2(delta[1], delta[0]) - env.physics.yaw())
+    assert bearing == pytest.approx(60.0, abs=1e-6)

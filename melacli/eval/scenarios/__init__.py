@@ -6,7 +6,7 @@
   the spot, target following, variable speed;
 - :mod:`~melacli.eval.scenarios.terrain`: gravel, inclined slabs, seesaw, rough planks;
 - :mod:`~melacli.eval.scenarios.robustness`: mass, motor failure, slippery floor, box impact,
-  cliff;
+  cliff, push;
 - :mod:`~melacli.eval.scenarios.fall_poses`: fall recovery from the nine poses;
 - this module: the registry (:data:`SCENARIOS`, :func:`get_scenario`, :func:`select`).
 
@@ -27,7 +27,14 @@ from melacli.eval.scenarios.locomotion import (
     TargetFollowing,
     VariableSpeed,
 )
-from melacli.eval.scenarios.robustness import BoxImpact, Cliff, Mass, MotorFailure, Slippery
+from melacli.eval.scenarios.robustness import (
+    BoxImpact,
+    Cliff,
+    Mass,
+    MotorFailure,
+    Push,
+    Slippery,
+)
 from melacli.eval.scenarios.terrain import Gravel, InclinedSlabs, RoughPlanks, Seesaw
 
 __all__ = ["SCENARIOS", "TRUNK_GEOM", "Scenario", "ScenarioParams", "get_scenario", "select"]
@@ -58,6 +65,9 @@ def _registry() -> dict[str, Scenario]:
         ),
         Slippery("slippery", "floor friction 0.1 (fig. S4C)"),
         BoxImpact("box-impact", "20 kg box hits the trunk at 8 m/s (fig. S4D)"),
+        Push(
+            "push", "200 N on the trunk for 0.2 s, sideways (--set direction=front, turning=true)"
+        ),
         Cliff("cliff", "trot off a 1 m drop (fig. S4E)"),
     ]
     return {s.name: s for s in items}

@@ -1,5 +1,5 @@
 """Robustness scenarios (fig. S15, S4): robot mass, motor failure, a slippery floor, a box
-impact and a cliff."""
+impact, a cliff, and pushes on the trunk (not in the paper)."""
 
 from __future__ import annotations
 
@@ -216,3 +216,83 @@ class Cliff(DisturbanceScenario):
         within max_restore_s (3 s) and trotting resumes within max_resume_s (3 s), and the robot
         ends upright on the lower floor (last second)."""
         return DisturbanceScenario.success(self, tr, p)
+
+
+class PushParams(DisturbanceParams):
+    force_n: float = Field(200.0, gt=0, le=5000, description="push force on the trunk (N)")
+    duration_s: float = Field(0.2, gt=0, le=5, description="push duration (s, 0.04 grid)")
+    direction: Literal["left", "right", "front", "back"] = Field(
+        "left", description="where the push sends the trunk, in its heading frame at the push"
+    )
+    turning: bool = Field(
+        False,
+        description="push while turning: the goal circles turn_deg to the left of the heading "
+        "(gated policies observe it; a trotting expert does not see goals)",
+    )
+    turn_deg: float = Field(60.0, gt=0, lt=180, description="goal bearing while turning (deg)")
+    recover_s: float = Field(
+        3.0, gt=0, le=30, description="a fall must be recovered and trotting resumed within (s)"
+    )
+
+    @field_validator("duration_s")
+    @classmethod
+    def _grid_d(cls, v: float) -> float:
+        return _on_policy_grid(v, "duration_s")
+
+
+PUSH_DIRECTIONS = {"left": 90.0, "right": -90.0, "front": 0.0, "back": 180.0}
+"""Push direction -> angle from the heading (deg, counter-clockwise)."""
+
+
+class Push(DisturbanceScenario):
+    """A horizontal force of ``force_n`` on the trunk's centre of mass for ``duration_s`` from
+    ``at_s``, sideways or fore-aft in the heading frame at the push (lateral and frontal pushes
+    of legged_gym / Playground training, here as a test), while trotting straight or turning.
+    The force is MuJoCo's ``xfrc_applied`` on the trunk, set at the policy-step boundaries, so
+    it acts for exactly ``duration_s * 1000`` physics steps; the impulse is ``force_n *
+    duration_s`` (N s; 200 N for 0.2 s changes a 40 kg robot's speed by 1 m/s)."""
+
+    Params = PushParams
+
+    def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
+        assert isinstance(p, PushParams)
+        if not p.turning:
+            return super().goal_at(env, t, p, state)
+        yaw = 0.0 if env is None else env.physics.yaw()
+        base = np.zeros(2) if env is None else env.physics.base_pos()[:2]
+        a = yaw + math.radians(p.turn_deg)
+        return base + p.lead_m * np.array([math.cos(a), math.sin(a)])
+
+    def hook(self, env, t, p, state):  # type: ignore[no-untyped-def]
+        super().hook(env, t, p, state)
+        assert isinstance(p, PushParams)
+        d = env.physics.data
+        if "trunk" not in state:
+            state["trunk"] = mujoco.mj_name2id(
+                env.model, mujoco.mjtObj.mjOBJ_BODY, robot.TRUNK_BODY
+            )
+        k = int(round(t / env.period))
+        k0 = int(round(p.at_s / env.period))
+        k1 = k0 + int(round(p.duration_s / env.period))
+        b = state["trunk"]
+        if k == k0:
+            a = env.physics.yaw() + math.radians(PUSH_DIRECTIONS[p.direction])
+            state["force"] = p.force_n * np.array([math.cos(a), math.sin(a), 0.0])
+        d.xfrc_applied[b, :3] = state["force"] if k0 <= k < k1 else 0.0
+        d.xfrc_applied[b, 3:] = 0.0
+
+    def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
+        """No fall from the push on and ends upright (last second), or a fall after the push
+        whose posture is restored and trotting resumed within recover_s (3 s) of the push's
+        end, ending upright."""
+        assert isinstance(p, PushParams)
+        if not em.ends_upright(tr):
+            return False
+        t_d = p.at_s
+        r = em.restore_time(tr, t_d)
+        if r is None:
+            return False
+        if r == 0.0:
+            return True  # never lost posture
+        s = em.resume_time(tr, t_d + r)
+        return s is not None and t_d + r + s <= p.at_s + p.duration_s + p.recover_s
