@@ -124,6 +124,34 @@ class ReferenceGait:
         q1 = math.atan2(x, -z) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
         return q1, q2
 
+    def joint_references(self, phases: np.ndarray) -> np.ndarray:
+        """(n, 12) joint references (rad) at ``phases`` (n,) in [0, 1): :meth:`joint_reference`
+        (no turn) over a batch, by the same formulas in numpy."""
+        phases = np.asarray(phases, dtype=np.float64)
+        out = np.zeros((phases.shape[0], 12))
+        for off, legs in self._pairs:
+            q1, q2 = self._leg_references((phases + off) % 1.0)
+            for leg in legs:
+                out[:, 3 * leg + 1] = q1
+                out[:, 3 * leg + 2] = q2
+        return out
+
+    def _leg_references(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Hip pitch and knee (rad), each (n,), of a leg at leg phases ``p`` (n,): the batch
+        form of :meth:`_leg_reference` with scale 1."""
+        half = self.step_length * 1.0 / 2
+        stance = p < 0.5
+        s = np.where(stance, p / 0.5, (p - 0.5) / 0.5)
+        x = np.where(stance, half - 2 * half * s, -half + 2 * half * (1 - np.cos(np.pi * s)) / 2)
+        z = np.where(stance, 0.0, self.cfg.swing_height * np.sin(np.pi * s))
+        x = x + self.x0
+        z = z + self.z0
+        l1, l2 = robot.UPPER_LEG, robot.LOWER_LEG
+        c2 = np.minimum(1.0, np.maximum(-1.0, (x * x + z * z - l1 * l1 - l2 * l2) / (2 * l1 * l2)))
+        q2 = np.arccos(c2)
+        q1 = np.arctan2(x, -z) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+        return q1, q2
+
     def joint_velocity(self, phase: float, dt: float = 1e-3) -> np.ndarray:
         """(12,) reference joint velocities (rad/s) by central differences."""
         dp = dt / self.period

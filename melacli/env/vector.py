@@ -7,14 +7,18 @@ Rows that ended (terminated or truncated) are reset at once and their new first 
 in the returned ``obs``: there is no "reset step" with reward 0 as in gymnasium's default
 next-step autoreset.
 
-Threads: every env's whole ``LocomotionEnv.step`` runs in the worker that owns its chunk.
-``mj_step`` releases the GIL for its 40 substeps, so one thread's physics overlaps the other's
-Python (observation, reward). Splitting each step into an all-envs physics phase in threads and
-a serial Python phase scales worse (the Python phase stays serial), and ``mujoco.rollout`` steps
-its own scratch ``MjData``, so the env's post-step quantities (contacts, actuator forces, BADQACC
-warnings) would have to be recomputed and would differ from ``LocomotionEnv.step``; see
-``melacli.bench.env`` for the measurements. Because each env is stepped by exactly the code of
-``LocomotionEnv.step`` on its own ``MjData`` and RNG, results do not depend on ``n_threads``.
+Two paths compute a step (``path``):
+
+- ``"batch"`` (default): :class:`melacli.env.batch.BatchStepper`. Per env only ``ctrl``,
+  ``mj_step`` and a copy of a few MjData fields into stacked arrays run (in the worker thread
+  that owns the env's chunk; ``mj_step`` releases the GIL); the action map and filter before,
+  and the observation, every reward term, the terminations and the episode bookkeeping after,
+  are numpy over the whole batch (``mela bench env`` measures both paths).
+- ``"reference"``: every env's whole ``LocomotionEnv.step`` in its chunk's worker, the
+  reference that ``tests/test_batch.py`` holds the batch path to (1e-9).
+
+Resets (autoresets included) run ``LocomotionEnv.reset`` per env on either path. Because each
+env's physics runs on its own ``MjData`` and RNG, results do not depend on ``n_threads``.
 
 Seeding: env ``i`` is seeded with ``seed + i`` at the first reset; later resets (autoresets
 included) draw from that env's own generator.
@@ -23,16 +27,20 @@ included) draw from that env's own generator.
 from __future__ import annotations
 
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
 from melacli.env import layout
+from melacli.env.batch import BatchStepper
 from melacli.env.config import EnvConfig
 from melacli.env.locomotion import LocomotionEnv, load_model, make_config
 from melacli.errors import MelaError
+
+EnvPath = Literal["batch", "reference"]
+ENV_PATHS: tuple[str, ...] = ("batch", "reference")
 
 
 class BatchEnv:
@@ -99,17 +107,42 @@ class VectorEnv(BatchEnv):
         n_threads: int = 1,
         seed: int = 0,
         share_model: bool = True,
+        path: EnvPath = "batch",
     ) -> None:
         if n_envs < 1:
             raise MelaError(f"n_envs: {n_envs} must be at least 1")
-        if n_threads < 1:
-            raise MelaError(f"n_threads: {n_threads} must be at least 1")
         cfg = make_config(task, config)
         model = load_model() if share_model else None
-        self.envs = [
+        envs = [
             LocomotionEnv(task, cfg, model=model if share_model else load_model())
             for _ in range(n_envs)
         ]
+        self._setup(envs, n_threads, seed, path)
+
+    @classmethod
+    def from_envs(
+        cls,
+        envs: list[LocomotionEnv],
+        n_threads: int = 1,
+        seed: int = 0,
+        path: EnvPath = "batch",
+    ) -> VectorEnv:
+        """A batch of existing envs (one task and config; e.g. on a scenario's models)."""
+        if not envs:
+            raise MelaError("n_envs: 0 must be at least 1")
+        venv = cls.__new__(cls)
+        venv._setup(list(envs), n_threads, seed, path)
+        return venv
+
+    def _setup(self, envs: list[LocomotionEnv], n_threads: int, seed: int, path: str) -> None:
+        if n_threads < 1:
+            raise MelaError(f"n_threads: {n_threads} must be at least 1")
+        if path not in ENV_PATHS:
+            raise MelaError(f"env path: '{path}' unknown; choose one of {', '.join(ENV_PATHS)}")
+        n_envs = len(envs)
+        self.envs = envs
+        self.path = path
+        self._batch = BatchStepper(envs) if path == "batch" else None
         self.num_envs = n_envs
         self.n_threads = min(n_threads, n_envs)
         self.seed = seed
@@ -172,6 +205,8 @@ class VectorEnv(BatchEnv):
                 goals[i] = info["goal"]
 
         self._run(work)
+        if self._batch is not None:
+            self._batch.sync(range(self.num_envs))
         self._ep_return[:] = 0.0
         self._ep_length[:] = 0
         return self._obs.copy(), {"pose": poses, "goal": goals}
@@ -200,6 +235,55 @@ class VectorEnv(BatchEnv):
             raise MelaError("VectorEnv: step after close")
         self._require_reset("step")
         actions = self._check_actions(actions)
+        if self._batch is not None:
+            return self._step_batch(self._batch, actions)
+        return self._step_reference(actions)
+
+    def _step_batch(
+        self, batch: BatchStepper, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """:meth:`step` on the batch path (see the module docstring)."""
+        ctrl = batch.controls(actions)
+        self._run(batch.physics, ctrl)
+        res = batch.finish()
+        self._ep_return += res.reward
+        self._ep_length += 1
+        ep_return = self._ep_return.copy()
+        ep_length = self._ep_length.copy()
+        done = res.terminated | res.truncated
+        obs = self._obs
+        obs[:] = res.obs
+        reset_pose = [""] * self.num_envs
+        goals = batch.goals()
+        if done.any():
+            rows = np.flatnonzero(done)
+            for i in rows.tolist():
+                env = self.envs[i]
+                obs[i], rinfo = env.reset()
+                reset_pose[i] = rinfo["pose"]
+                goals[i] = env.goal
+            self._ep_return[rows] = 0.0
+            self._ep_length[rows] = 0
+            batch.sync(rows)
+        infos = {
+            "final_obs": res.obs,
+            "done": done,
+            "diverged": res.diverged,
+            "episode_return": ep_return,
+            "episode_length": ep_length,
+            "reward_terms": res.terms,
+            "foot_contacts": res.foot_contacts,
+            "body_contact": res.body_contact,
+            "time": res.time,
+            "reset_pose": reset_pose,
+            "goal": goals,
+        }
+        return obs.copy(), res.reward, res.terminated, res.truncated, infos
+
+    def _step_reference(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """:meth:`step` on the reference path: each env's ``LocomotionEnv.step``."""
         n = self.num_envs
         obs = self._obs
         final_obs = np.zeros((n, layout.OBS_DIM), dtype=np.float32)
@@ -276,6 +360,8 @@ class VectorEnv(BatchEnv):
         self._check_snapshot(state)
         for e, st in zip(self.envs, state["envs"]):
             e.set_state(st)
+        if self._batch is not None:
+            self._batch.sync(range(self.num_envs))
         self._ep_return[:] = state["episode_return"]
         self._ep_length[:] = state["episode_length"]
         self._obs[:] = state["obs"]
