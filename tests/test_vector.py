@@ -1,4 +1,5 @@
-"""VectorEnv: bitwise equal to LocomotionEnv.step, thread-count invariant, same-step autoreset."""
+"""VectorEnv: the reference path bitwise equal to LocomotionEnv.step, thread-count invariant,
+same-step autoreset (the batch path against the reference: tests/test_batch.py)."""
 
 from __future__ import annotations
 
@@ -56,7 +57,7 @@ def _run(venv: VectorEnv, actions: np.ndarray) -> dict[str, np.ndarray]:
 def test_one_env_equals_locomotion_env_bitwise(task: str) -> None:
     acts = _actions(100, 1)
     ref = _reference(task, SHORT, 7, acts[:, 0])
-    with VectorEnv(task, 1, SHORT, seed=7) as venv:
+    with VectorEnv(task, 1, SHORT, seed=7, path="reference") as venv:
         got = _run(venv, acts)
     assert (ref["term"] | ref["trunc"]).sum() >= 3  # autoreset exercised
     np.testing.assert_array_equal(got["obs"][:, 0], ref["obs"])
@@ -66,11 +67,14 @@ def test_one_env_equals_locomotion_env_bitwise(task: str) -> None:
     np.testing.assert_array_equal(got["trunc"][:, 0], ref["trunc"])
 
 
-def test_thread_count_does_not_change_results() -> None:
+@pytest.mark.parametrize("path", ["batch", "reference"])
+def test_thread_count_does_not_change_results(path: str) -> None:
     acts = _actions(40, 5)
     runs = []
     for n_threads in (1, 2, 3):
-        with VectorEnv("target-following", 5, SHORT, n_threads=n_threads, seed=3) as venv:
+        with VectorEnv(
+            "target-following", 5, SHORT, n_threads=n_threads, seed=3, path=path
+        ) as venv:
             runs.append(_run(venv, acts))
     for other in runs[1:]:
         for k in runs[0]:
@@ -79,7 +83,7 @@ def test_thread_count_does_not_change_results() -> None:
 
 def test_env_i_is_seeded_with_seed_plus_i() -> None:
     acts = _actions(30, 3)
-    with VectorEnv("trotting", 3, SHORT, n_threads=2, seed=11) as venv:
+    with VectorEnv("trotting", 3, SHORT, n_threads=2, seed=11, path="reference") as venv:
         got = _run(venv, acts)
     for i in range(3):
         ref = _reference("trotting", SHORT, 11 + i, acts[:, i])
@@ -186,7 +190,13 @@ def test_bench_env_rows() -> None:
 
     rows = bench_env(n_envs=2, repeats=1, seconds=0.02)
     names = {r["name"] for r in rows}
-    assert {"raw mj_step", "raw rollout", "LocomotionEnv.step", "VectorEnv"} <= names
+    assert {
+        "raw mj_step",
+        "raw rollout",
+        "LocomotionEnv.step",
+        "VectorEnv reference",
+        "VectorEnv batch",
+    } <= names
     keys = {"name", "threads", "n_envs", "steps_per_s", "steps_per_cpu_s", "ratio", "target"}
     for r in rows:
         assert keys <= set(r)

@@ -14,9 +14,14 @@ Rows (see :func:`bench_env`):
 - ``raw rollout``: ``mujoco.rollout.Rollout(nthread=2)`` over the batch, one call per policy step
   (the ceiling of threaded physics);
 - ``LocomotionEnv.step``: ``n_envs`` separate envs stepped in turn by a plain loop, 1 thread;
-- ``VectorEnv``: the batch on 1 and 2 threads (whole env steps per thread);
-- ``split phases``: Python action phase, physics of all envs in 2 threads, Python finish
-  phase (the alternative design, measured for comparison; not used by VectorEnv).
+- ``VectorEnv reference``: the batch on 1 and 2 threads, each env's whole ``LocomotionEnv.step``
+  in its thread (the per-env path);
+- ``VectorEnv batch``: the batch path (:mod:`melacli.env.batch`) on 1 and 2 threads: per env
+  only ctrl, ``mj_step`` and a copy of its fields, the rest numpy over the batch.
+
+The batch path also times its own ``mj_step`` calls, so its overhead is given twice: against the
+``raw mj_step`` row (other states: the raw robots never reset) and against the physics time of
+exactly the states it stepped ("same states").
 """
 
 from __future__ import annotations
@@ -30,7 +35,6 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from melacli.env import rewards as R
 from melacli.env import robot
 from melacli.env.control import reference_rate
 from melacli.env.locomotion import LocomotionEnv
@@ -160,45 +164,6 @@ def _raw_rollout(raw: _Raw, nthread: int) -> tuple[Callable[[], int], Callable[[
     return step, pool.close
 
 
-def _split_phases(venv: VectorEnv, actions: np.ndarray, pool: ThreadPoolExecutor) -> Callable:
-    """The alternative VectorEnv design: Python action phase, threaded physics, Python finish."""
-    envs = venv.envs
-    n = len(envs)
-    halves = np.array_split(np.arange(n), 2)
-    m = envs[0].model
-    counter = {"k": 0}
-
-    def physics(idx: np.ndarray) -> None:
-        for i in idx:
-            mujoco.mj_step(m, envs[i].physics.data, nstep=envs[i].n_substeps)
-
-    def step() -> int:
-        k = counter["k"]
-        counter["k"] += 1
-        for i, env in enumerate(envs):
-            a = np.clip(np.asarray(actions[(k + i) % len(actions)], dtype=np.float64), -1, 1)
-            ref = robot.action_to_reference(a)
-            target = env.filter(ref) if env.cfg.filter_enabled else ref
-            d = env.physics.data
-            d.ctrl[env._acts] = reference_rate(
-                target, d.act[env._acts], env.period, env.cfg.speed_limit
-            )
-        f = pool.submit(physics, halves[1])
-        physics(halves[0])
-        f.result()
-        for env in envs:
-            env.t += env.period
-            env.steps += 1
-            feet, body = env.physics.contacts()
-            R.compute(env._reward_inputs(feet, body), env.weights)
-            env._observation()
-            if env.steps >= env.max_steps or body or not env.physics.is_finite():
-                env.reset()
-        return n
-
-    return step
-
-
 def bench_env(
     task: str = "trotting",
     n_envs: int = 8,
@@ -206,7 +171,7 @@ def bench_env(
     seconds: float = 1.0,
     seed: int = 0,
 ) -> list[dict[str, Any]]:
-    """Measure policy steps/s of raw physics, LocomotionEnv and VectorEnv in one run.
+    """Measure policy steps/s of raw physics, LocomotionEnv and both VectorEnv paths in one run.
 
     Args:
         task: the task whose resets, rewards and terminations are used.
@@ -241,11 +206,12 @@ def bench_env(
                 env.reset()
         return n_envs
 
-    v1 = VectorEnv(task, n_envs, n_threads=1, seed=seed)
-    v2 = VectorEnv(task, n_envs, n_threads=2, seed=seed)
-    vsplit = VectorEnv(task, n_envs, n_threads=1, seed=seed)
+    v1 = VectorEnv(task, n_envs, n_threads=1, seed=seed, path="reference")
+    v2 = VectorEnv(task, n_envs, n_threads=2, seed=seed, path="reference")
+    b1 = VectorEnv(task, n_envs, n_threads=1, seed=seed, path="batch")
+    b2 = VectorEnv(task, n_envs, n_threads=2, seed=seed, path="batch")
     vraw = VectorEnv(task, n_envs, n_threads=1, seed=seed)
-    for v in (v1, v2, vsplit, vraw):
+    for v in (v1, v2, b1, b2, vraw):
         v.reset()
     pool = ThreadPoolExecutor(1)
     raw1 = _Raw(vraw, actions)
@@ -272,24 +238,35 @@ def bench_env(
         ("raw mj_step", 2, n_envs, _raw_threaded(raw2, pool)),
         ("raw rollout", 2, n_envs, rollout_step),
         ("LocomotionEnv.step", 1, n_envs, env_step),
-        ("VectorEnv", 1, n_envs, vec_step(v1)),
-        ("VectorEnv", 2, n_envs, vec_step(v2)),
-        ("split phases", 2, n_envs, _split_phases(vsplit, actions, pool)),
+        ("VectorEnv reference", 1, n_envs, vec_step(v1)),
+        ("VectorEnv reference", 2, n_envs, vec_step(v2)),
+        ("VectorEnv batch", 1, n_envs, vec_step(b1)),
+        ("VectorEnv batch", 2, n_envs, vec_step(b2)),
     ]
     sps: list[list[float]] = [[] for _ in configs]
     cps: list[list[float]] = [[] for _ in configs]
     cpu: list[list[float]] = [[] for _ in configs]
+    # the batch path's share of wall time inside its own mj_step calls, per repeat (1 thread)
+    own_physics: list[float] = []
+    stepper = b1._batch
+    assert stepper is not None
     try:
         for _ in range(repeats):
-            for j, (_, _, _, fn) in enumerate(configs):
+            for j, (name, threads, _, fn) in enumerate(configs):
+                before = float(stepper.mj_step_s.sum())
+                t0 = time.perf_counter()
                 s, sc, c = _timed(fn, seconds)
+                if (name, threads) == ("VectorEnv batch", 1):
+                    # _timed's warm-up step is inside both times
+                    wall = time.perf_counter() - t0
+                    own_physics.append((float(stepper.mj_step_s.sum()) - before) / wall)
                 sps[j].append(s)
                 cps[j].append(sc)
                 cpu[j].append(c)
     finally:
         rollout_close()
         pool.shutdown()
-        for v in (v1, v2, vsplit, vraw, vraw2, vroll):
+        for v in (v1, v2, b1, b2, vraw, vraw2, vroll):
             v.close()
         for e in singles:
             e.close()
@@ -331,33 +308,34 @@ def bench_env(
     by = {(r["name"], r["threads"]): r["steps_per_s"] for r in rows}
     by_cpu = {(r["name"], r["threads"]): r["steps_per_cpu_s"] for r in rows}
     env_1 = by[("LocomotionEnv.step", 1)]
+    ref_1, ref_2 = by[("VectorEnv reference", 1)], by[("VectorEnv reference", 2)]
+    bat_1, bat_2 = by[("VectorEnv batch", 1)], by[("VectorEnv batch", 2)]
+    raw_scaling = by[("raw mj_step", 2)] / raw_1
     rows += [
-        derived("env overhead over raw (raw/env - 1)", raw_1 / env_1 - 1.0, "<= 0.15"),
+        derived("env overhead over raw (raw/env - 1)", raw_1 / env_1 - 1.0, ""),
         derived(
             "env overhead over raw, CPU time",
             by_cpu[("raw mj_step", 1)] / by_cpu[("LocomotionEnv.step", 1)] - 1.0,
-            "<= 0.15",
-        ),
-        derived(
-            "VectorEnv overhead over raw (raw/vec - 1)",
-            raw_1 / by[("VectorEnv", 1)] - 1.0,
-            "<= 0.15",
-        ),
-        derived(
-            "VectorEnv 2 threads / 1 thread",
-            by[("VectorEnv", 2)] / by[("VectorEnv", 1)],
-            ">= 1.7",
-        ),
-        derived(
-            "split phases 2 threads / VectorEnv 1 thread",
-            by[("split phases", 2)] / by[("VectorEnv", 1)],
             "",
         ),
-        derived("raw mj_step 2 threads / 1 thread", by[("raw mj_step", 2)] / raw_1, ""),
+        derived("VectorEnv reference overhead over raw", raw_1 / ref_1 - 1.0, ""),
+        derived("VectorEnv batch overhead over raw", raw_1 / bat_1 - 1.0, "<= 0.15"),
         derived(
-            "VectorEnv 2/1 threads over raw 2/1 (share of the parallelism on offer)",
-            (by[("VectorEnv", 2)] / by[("VectorEnv", 1)]) / (by[("raw mj_step", 2)] / raw_1),
-            "",
+            "VectorEnv batch overhead over its own mj_step (same states)",
+            1.0 / statistics.median(own_physics) - 1.0,
+            "<= 0.15",
+        ),
+        derived("VectorEnv batch / reference (1 thread)", bat_1 / ref_1, ""),
+        derived("raw mj_step 2 threads / 1 thread", raw_scaling, ""),
+        derived("VectorEnv reference 2 threads / 1 thread", ref_2 / ref_1, ""),
+        derived("VectorEnv batch 2 threads / 1 thread", bat_2 / bat_1, ""),
+        derived(
+            "VectorEnv batch 2/1 threads over raw 2/1 (share of the parallelism on offer)",
+            (bat_2 / bat_1) / raw_scaling,
+            ">= 0.90",
+        ),
+        derived(
+            "VectorEnv reference 2/1 threads over raw 2/1", (ref_2 / ref_1) / raw_scaling, ""
         ),
         derived("raw rollout 2 threads / raw mj_step 1", by[("raw rollout", 2)] / raw_1, ""),
     ]

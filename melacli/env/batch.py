@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from time import perf_counter
 
 import mujoco
 import numpy as np
@@ -154,6 +155,9 @@ class BatchStepper:
         self._yaw0 = np.zeros(n)
         self._bad0 = np.zeros(n, dtype=np.int64)
         self._goal = np.zeros((n, 2))
+        self.mj_step_s = np.zeros(n)
+        """(n,) wall seconds spent inside ``mj_step`` per env so far (the raw physics time of
+        exactly the states this batch visited; ``mela bench env`` reads it)."""
         self.sync(range(n))
 
     # --- state exchange with the envs ----------------------------------------------------------
@@ -206,7 +210,9 @@ class BatchStepper:
         for i in rows:
             m, d = self.models[i], self.datas[i]
             d.ctrl[ia] = ctrl[i]
+            t0 = perf_counter()
             mujoco.mj_step(m, d, nstep=self.nstep)
+            self.mj_step_s[i] += perf_counter() - t0
             mujoco.mj_getState(m, d, self._state[i], _STATE)
             self._force[i] = d.actuator_force
             n = d.warning.number
@@ -280,7 +286,11 @@ class BatchStepper:
         cv = self._foot_cvel
         ang, lin = cv[..., :3], cv[..., 3:]
         dif = self._foot_xpos - self._com[:, None, :]
-        return (lin - np.cross(dif, ang))[..., :2]
+        # the x and y rows of lin - dif x ang (mju_cross's formula)
+        out = np.empty(dif.shape[:2] + (2,))
+        out[..., 0] = lin[..., 0] - (dif[..., 1] * ang[..., 2] - dif[..., 2] * ang[..., 1])
+        out[..., 1] = lin[..., 1] - (dif[..., 2] * ang[..., 0] - dif[..., 0] * ang[..., 2])
+        return out
 
     def finish(self) -> BatchStep:
         """Observation, reward terms and terminations of the step just simulated; advances

@@ -128,17 +128,18 @@ class ReferenceGait:
         """(n, 12) joint references (rad) at ``phases`` (n,) in [0, 1): :meth:`joint_reference`
         (no turn) over a batch, by the same formulas in numpy."""
         phases = np.asarray(phases, dtype=np.float64)
+        offsets = np.array([off for off, _ in self._pairs])
+        q1, q2 = self._leg_references((phases[:, None] + offsets) % 1.0)  # (n, pairs)
         out = np.zeros((phases.shape[0], 12))
-        for off, legs in self._pairs:
-            q1, q2 = self._leg_references((phases + off) % 1.0)
+        for k, (_, legs) in enumerate(self._pairs):
             for leg in legs:
-                out[:, 3 * leg + 1] = q1
-                out[:, 3 * leg + 2] = q2
+                out[:, 3 * leg + 1] = q1[:, k]
+                out[:, 3 * leg + 2] = q2[:, k]
         return out
 
     def _leg_references(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Hip pitch and knee (rad), each (n,), of a leg at leg phases ``p`` (n,): the batch
-        form of :meth:`_leg_reference` with scale 1."""
+        """Hip pitch and knee (rad) of legs at leg phases ``p`` (any shape; the results have
+        its shape): the batch form of :meth:`_leg_reference` with scale 1."""
         half = self.step_length * 1.0 / 2
         stance = p < 0.5
         s = np.where(stance, p / 0.5, (p - 0.5) / 0.5)

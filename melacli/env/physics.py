@@ -90,6 +90,11 @@ class Physics:
         code[model.geom_bodyid == self.idx.trunk] = 5
         code[self.idx.foot_geoms] = np.arange(len(self.idx.foot_geoms))
         self._geom_code = code.tolist()
+        self.robot_geoms: list[tuple[int, int, np.ndarray]] = [
+            (int(g), int(model.geom_type[g]), model.geom_size[g].copy())
+            for g in np.flatnonzero(self.idx.robot_geom_mask)
+        ]
+        """(geom id, mjtGeom type, (3,) size in m) of every robot geom (``poses``)."""
 
     # --- state ----------------------------------------------------------------------------
     def joint_pos(self) -> np.ndarray:

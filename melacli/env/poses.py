@@ -77,24 +77,29 @@ def rpy_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
 def lowest_point(physics: Physics) -> float:
     """Lowest z (m) over every robot geom, from the geoms' shapes (after mj_kinematics)."""
     m, d = physics.model, physics.data
+    xpos, xmat = d.geom_xpos, d.geom_xmat
     low = np.inf
-    for g in np.flatnonzero(physics.idx.robot_geom_mask):
-        c = d.geom_xpos[g]
-        rz = d.geom_xmat[g].reshape(3, 3)[2]  # z row: world z of each local axis
-        size = m.geom_size[g]
-        t = m.geom_type[g]
-        if t == mujoco.mjtGeom.mjGEOM_SPHERE:
-            z = c[2] - size[0]
-        elif t == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            z = c[2] - abs(rz[2]) * size[1] - size[0]
-        elif t == mujoco.mjtGeom.mjGEOM_CYLINDER:
-            z = c[2] - abs(rz[2]) * size[1] - size[0] * np.sqrt(max(0.0, 1 - rz[2] ** 2))
-        elif t == mujoco.mjtGeom.mjGEOM_BOX:
-            z = c[2] - float(np.abs(rz) @ size)
+    for g, t, size in physics.robot_geoms:
+        c2 = xpos[g, 2]
+        if t == _SPHERE:
+            z = c2 - size[0]
+        elif t == _CAPSULE:
+            z = c2 - abs(xmat[g, 8]) * size[1] - size[0]
+        elif t == _CYLINDER:
+            rz2 = xmat[g, 8]
+            z = c2 - abs(rz2) * size[1] - size[0] * np.sqrt(max(0.0, 1 - rz2**2))
+        elif t == _BOX:
+            z = c2 - float(np.abs(xmat[g, 6:9]) @ size)  # z row: world z of each local axis
         else:
-            z = c[2] - m.geom_rbound[g]
+            z = c2 - m.geom_rbound[g]
         low = min(low, z)
     return float(low)
+
+
+_SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
+_CAPSULE = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+_CYLINDER = int(mujoco.mjtGeom.mjGEOM_CYLINDER)
+_BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
 
 
 def place(
