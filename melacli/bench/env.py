@@ -334,9 +334,7 @@ def bench_env(
             (bat_2 / bat_1) / raw_scaling,
             ">= 0.90",
         ),
-        derived(
-            "VectorEnv reference 2/1 threads over raw 2/1", (ref_2 / ref_1) / raw_scaling, ""
-        ),
+        derived("VectorEnv reference 2/1 threads over raw 2/1", (ref_2 / ref_1) / raw_scaling, ""),
         derived("raw rollout 2 threads / raw mj_step 1", by[("raw rollout", 2)] / raw_1, ""),
     ]
     return rows

@@ -134,7 +134,6 @@ class BatchStepper:
         self.weights = dict(e0.weights)
         w = self.weights
         self._feet_needed = "foot_clearance" in w or "foot_placement" in w
-        self.mask = e0.mask.astype(np.float64)
         self.period = e0.period
         self.nstep = e0.n_substeps
         self.max_steps = e0.max_steps
@@ -144,6 +143,7 @@ class BatchStepper:
         self._act_index = e0._act_index
         self._b0, self._b1, self._a1 = e0.filter._b0, e0.filter._b1, e0.filter._a1
         # per-row state, read from the envs by sync()
+        self._mask = np.zeros((n, layout.OBS_DIM))
         self._mid = np.zeros((n, layout.ACT_DIM))
         self._half = np.zeros((n, layout.ACT_DIM))
         self._fx = np.zeros((n, layout.ACT_DIM))
@@ -162,11 +162,13 @@ class BatchStepper:
 
     # --- state exchange with the envs ----------------------------------------------------------
     def sync(self, rows: range | list[int] | np.ndarray) -> None:
-        """Read the state of the envs at ``rows`` (after a reset, set_state or a new action
-        map): filter, PD references, clock, step count, gait phase, heading, warnings."""
+        """Read the state of the envs at ``rows`` (after a reset, set_state, a new action map
+        or observation mask): filter, PD references, clock, step count, gait phase, heading,
+        warning counts."""
         ia = self._act_index
         for i in rows:
             e = self.envs[i]
+            self._mask[i] = e.mask
             self._mid[i] = e._ref_mid
             self._half[i] = e._ref_half
             fx, fy = e.filter.state()
@@ -384,7 +386,7 @@ class BatchStepper:
         obs[:, ph + 1] = np.cos(ang)
         obs[:, gl] = c * gx + s * gy
         obs[:, gl + 1] = -s * gx + c * gy
-        return (obs * self.mask).astype(np.float32)
+        return (obs * self._mask).astype(np.float32)
 
     def _reward_inputs(
         self,
