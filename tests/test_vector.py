@@ -286,3 +286,54 @@ def test_an_unguarded_script_gets_a_clear_message(tmp_path) -> None:
     assert out.returncode != 0
     assert "if __name__ == '__main__':" in out.stderr
     assert "train.env_processes=0" in out.stderr
+
+
+def test_shared_memory_and_pipe_steps_are_identical() -> None:
+    """ipc="shm" (default) and ipc="pipe" give the same answers, autoresets and infos too."""
+    acts = _actions(50, 5, seed=4)
+    with (
+        ProcVectorEnv("fall-recovery", 5, SHORT, n_workers=2, seed=2, ipc="shm") as a,
+        ProcVectorEnv("fall-recovery", 5, SHORT, n_workers=2, seed=2, ipc="pipe") as b,
+    ):
+        a.reset()
+        b.reset()
+        resets = 0
+        for act in acts:
+            ra, rb = a.step(act), b.step(act)
+            for u, v in zip(ra[:4], rb[:4]):
+                np.testing.assert_array_equal(u, v)
+            assert set(ra[4]) == set(rb[4])
+            for k, v in rb[4].items():
+                if isinstance(v, dict):
+                    assert list(ra[4][k]) == list(v)
+                    for term in v:
+                        np.testing.assert_array_equal(ra[4][k][term], v[term], err_msg=term)
+                elif isinstance(v, list):
+                    assert ra[4][k] == v
+                else:
+                    np.testing.assert_array_equal(ra[4][k], v, err_msg=k)
+                    assert ra[4][k].dtype == v.dtype, k
+            resets += int(ra[4]["done"].sum())
+        assert resets >= 5
+        # the answers are copies: the next step does not change them
+        kept = ra[0].copy()
+        a.step(acts[0])
+        np.testing.assert_array_equal(ra[0], kept)
+
+
+def test_a_dead_worker_is_a_clear_error_not_a_hang() -> None:
+    import os
+    import signal
+
+    penv = ProcVectorEnv("trotting", 3, SHORT, n_workers=2, seed=0)
+    try:
+        penv.reset()
+        penv.step(np.zeros((3, 12), np.float32))
+        victim = penv._procs[1]
+        os.kill(victim.pid, signal.SIGKILL)
+        victim.join(timeout=10)
+        with pytest.raises(MelaError, match=r"env worker mela-env-2 exited \(code -9\)"):
+            penv.step(np.zeros((3, 12), np.float32))
+    finally:
+        penv.close()
+    assert all(not p.is_alive() for p in penv._procs)

@@ -5,8 +5,13 @@ Why processes: the trainer's learner thread and the env threads of an in-process
 :class:`VectorEnv` share one GIL. Every torch op and every env's Python step (observation,
 reward) needs it, so on a 2-core machine the two convoy and the loop uses ~1.2 cores (see
 ``mela bench train``). Here each worker process owns a contiguous chunk of the envs as its own
-single-threaded :class:`VectorEnv`; the main process only sends actions and receives arrays
-(pickled through a pipe: ~100 KB per step at 8 envs, well under 1 ms).
+single-threaded :class:`VectorEnv`; the main process only hands over actions and takes the
+results. ``step`` goes through shared memory (``ipc="shm"``, default): each worker has one
+block holding its actions and every array a step returns, and the pipe carries only a one-byte
+request and a tiny answer (the reset poses of rows that reset, usually none). ``ipc="pipe"``
+pickles the whole answer through the pipe instead (the former protocol, kept for
+``tests`` and ``mela bench env``'s comparison). Other commands (reset, get_state,
+set_state) are rare and always pickled.
 
 Results are identical to ``VectorEnv(task, n_envs, config, seed=seed)`` for any number of
 workers: env ``i`` is the same ``LocomotionEnv`` with the same seed (worker ``w`` starting at
@@ -23,25 +28,102 @@ ignores its SIGTERM.
 from __future__ import annotations
 
 import atexit
+import ctypes
 import functools
 import multiprocessing as mp
 import os
+import pickle
 import signal
 import traceback
 import weakref
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
 
+from melacli.env import layout
 from melacli.env.config import EnvConfig
-from melacli.env.vector import BatchEnv
+from melacli.env.vector import ENV_PATHS, BatchEnv, EnvPath
 from melacli.errors import MelaError
 
+Ipc = Literal["shm", "pipe"]
+IPC_MODES: tuple[str, ...] = ("shm", "pipe")
 
-def _worker(conn: Connection, task: str, config: dict[str, Any], n_envs: int, seed: int) -> None:
-    """Worker loop: build a ``VectorEnv`` of ``n_envs`` and answer ``(command, payload)``."""
+_STEP = b"s"
+"""The one-byte step request of the shared-memory protocol."""
+
+
+def _step_layout(n: int, n_terms: int) -> dict[str, tuple[tuple[int, ...], type]]:
+    """Name -> (shape, dtype) of the arrays in a worker's shared block for ``n`` envs and
+    ``n_terms`` reward terms: the actions in, everything ``VectorEnv.step`` returns out."""
+    return {
+        "actions": ((n, layout.ACT_DIM), np.float32),
+        "obs": ((n, layout.OBS_DIM), np.float32),
+        "final_obs": ((n, layout.OBS_DIM), np.float32),
+        "reward": ((n,), np.float64),
+        "terminated": ((n,), np.bool_),
+        "truncated": ((n,), np.bool_),
+        "done": ((n,), np.bool_),
+        "diverged": ((n,), np.bool_),
+        "episode_return": ((n,), np.float64),
+        "episode_length": ((n,), np.int64),
+        "reward_terms": ((n_terms, n), np.float64),
+        "foot_contacts": ((n, 4), np.bool_),
+        "body_contact": ((n,), np.bool_),
+        "time": ((n,), np.float64),
+        "goal": ((n, 2), np.float64),
+    }
+
+
+def _block_size(n: int, n_terms: int) -> int:
+    """Bytes of a shared block (each array 8-byte aligned)."""
+    size = 0
+    for shape, dtype in _step_layout(n, n_terms).values():
+        size += -(-int(np.prod(shape)) * np.dtype(dtype).itemsize // 8) * 8
+    return size
+
+
+def _block_views(buf: Any, n: int, n_terms: int) -> dict[str, np.ndarray]:
+    """Numpy views of the arrays of ``_step_layout`` over the shared buffer ``buf``."""
+    raw = np.frombuffer(buf, dtype=np.uint8)
+    views, off = {}, 0
+    for name, (shape, dtype) in _step_layout(n, n_terms).items():
+        nbytes = int(np.prod(shape)) * np.dtype(dtype).itemsize
+        views[name] = raw[off : off + nbytes].view(dtype).reshape(shape)
+        off += -(-nbytes // 8) * 8
+    return views
+
+
+def _write_step(views: dict[str, np.ndarray], out: tuple, names: list[str]) -> list[tuple]:
+    """Put one ``VectorEnv.step`` answer into the shared views; returns the (row, pose) pairs
+    of the rows that reset (the only part that travels through the pipe)."""
+    obs, reward, terminated, truncated, info = out
+    views["obs"][:] = obs
+    views["reward"][:] = reward
+    views["terminated"][:] = terminated
+    views["truncated"][:] = truncated
+    for key in ("final_obs", "done", "diverged", "episode_return", "episode_length"):
+        views[key][:] = info[key]
+    for key in ("foot_contacts", "body_contact", "time", "goal"):
+        views[key][:] = info[key]
+    terms = views["reward_terms"]
+    for j, name in enumerate(names):
+        terms[j] = info["reward_terms"][name]
+    return [(i, p) for i, p in enumerate(info["reset_pose"]) if p]
+
+
+def _worker(
+    conn: Connection,
+    task: str,
+    config: dict[str, Any],
+    n_envs: int,
+    seed: int,
+    path: EnvPath,
+    block: Any,
+) -> None:
+    """Worker loop: build a ``VectorEnv`` of ``n_envs`` and answer ``(command, payload)``
+    messages, or the one-byte step request of the shared ``block`` (None: no shared memory)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = os.getppid()
 
@@ -54,14 +136,26 @@ def _worker(conn: Connection, task: str, config: dict[str, Any], n_envs: int, se
 
     venv = None
     try:
-        venv = VectorEnv(task, n_envs, config, n_threads=1, seed=seed)
+        venv = VectorEnv(task, n_envs, config, n_threads=1, seed=seed, path=path)
+        names = venv.reward_names
+        views = None if block is None else _block_views(block, n_envs, len(names))
         spaces = (venv.single_observation_space, venv.single_action_space)
-        conn.send(("ok", (venv.reward_names, *spaces)))
+        conn.send(("ok", (names, *spaces)))
         while True:
             try:
-                cmd, payload = conn.recv()
+                msg = conn.recv_bytes()
             except (EOFError, OSError):
                 break
+            if msg == _STEP and views is not None:
+                try:
+                    resets = _write_step(views, venv.step(views["actions"].copy()), names)
+                    conn.send(("ok", resets))
+                except MelaError as e:
+                    conn.send(("mela", str(e)))
+                except Exception:  # noqa: BLE001 - reported to the parent, which raises it
+                    conn.send(("error", traceback.format_exc()))
+                continue
+            cmd, payload = pickle.loads(msg)
             try:
                 if cmd == "step":
                     out: Any = venv.step(payload)
@@ -123,6 +217,10 @@ class ProcVectorEnv(BatchEnv):
         config: an :class:`EnvConfig` or a dict of overrides of the task's defaults.
         n_workers: processes (at most n_envs); worker ``w`` steps a contiguous chunk of envs.
         seed: env ``i`` gets ``seed + i`` at the first reset.
+        path: how the workers compute a step, ``"batch"`` or ``"reference"`` (see
+            :class:`melacli.env.vector.VectorEnv`).
+        ipc: how ``step`` talks to the workers: ``"shm"`` (shared blocks, a one-byte request)
+            or ``"pipe"`` (the whole answer pickled through the pipe).
 
     Shapes as :class:`melacli.env.vector.VectorEnv`.
     """
@@ -134,13 +232,19 @@ class ProcVectorEnv(BatchEnv):
         config: EnvConfig | dict[str, Any] | None = None,
         n_workers: int = 2,
         seed: int = 0,
+        path: EnvPath = "batch",
+        ipc: Ipc = "shm",
     ) -> None:
         from melacli.env.locomotion import make_config
 
+        if ipc not in IPC_MODES:
+            raise MelaError(f"ipc: '{ipc}' unknown; choose one of {', '.join(IPC_MODES)}")
         if n_envs < 1:
             raise MelaError(f"n_envs: {n_envs} must be at least 1")
         if n_workers < 1:
             raise MelaError(f"env_processes: {n_workers} must be at least 1")
+        if path not in ENV_PATHS:
+            raise MelaError(f"env path: '{path}' unknown; choose one of {', '.join(ENV_PATHS)}")
         cfg = make_config(task, config)  # a bad config fails here, before any worker starts
         self.num_envs = n_envs
         self.seed = seed
@@ -155,11 +259,19 @@ class ProcVectorEnv(BatchEnv):
         self._atexit = functools.partial(_close_at_exit, weakref.ref(self))
         atexit.register(self._atexit)
         cfg_dict = cfg.model_dump(mode="json")
+        self.ipc = ipc
+        # the names of LocomotionEnv.weights, known before any worker starts
+        n_terms = sum(1 for w in cfg.reward.model_dump().values() if w != 0.0)
+        self._views: list[dict[str, np.ndarray]] = []
         for start, size in zip(self._starts, self._sizes):
             parent, child = ctx.Pipe()
+            block = None
+            if ipc == "shm":
+                block = ctx.RawArray(ctypes.c_uint8, _block_size(size, n_terms))
+                self._views.append(_block_views(block, size, n_terms))
             p = ctx.Process(
                 target=_worker,
-                args=(child, task, cfg_dict, size, seed + start),
+                args=(child, task, cfg_dict, size, seed + start, path, block),
                 name=f"mela-env-{start}",
                 daemon=True,
             )
@@ -203,7 +315,10 @@ class ProcVectorEnv(BatchEnv):
         if self._closed:
             raise MelaError(f"ProcVectorEnv: {cmd} after close")
         for i, conn in enumerate(self._conns):
-            conn.send((cmd, None if payloads is None else payloads[i]))
+            try:
+                conn.send((cmd, None if payloads is None else payloads[i]))
+            except OSError:
+                pass  # a dead worker: _gather names it
         return self._gather()
 
     def _split(self, arr: np.ndarray) -> list[np.ndarray]:
@@ -228,11 +343,53 @@ class ProcVectorEnv(BatchEnv):
         """As :meth:`VectorEnv.step`: obs, reward, terminated, truncated, infos over the batch."""
         self._require_reset("step")
         actions = self._check_actions(actions)
+        if self._views:
+            return self._step_shared(actions)
         parts = self._call("step", self._split(actions))
         if len(parts) == 1:
             return parts[0]  # one worker: its freshly unpickled answer is the batch
         obs, reward, term, trunc = (np.concatenate([p[j] for p in parts]) for j in range(4))
         return obs, reward, term, trunc, _concat_infos([p[4] for p in parts])
+
+    def _step_shared(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """:meth:`step` through the shared blocks: actions in, a one-byte request each, then
+        every array copied out (the next step overwrites the blocks)."""
+        if self._closed:
+            raise MelaError("ProcVectorEnv: step after close")
+        for views, part, conn in zip(self._views, self._split(actions), self._conns):
+            views["actions"][:] = part
+            try:
+                conn.send_bytes(_STEP)
+            except OSError:
+                pass  # a dead worker: _gather names it
+        resets = self._gather()
+
+        def cat(key: str, axis: int = 0) -> np.ndarray:
+            if len(self._views) == 1:
+                return self._views[0][key].copy()
+            return np.concatenate([v[key] for v in self._views], axis=axis)
+
+        terms = cat("reward_terms", axis=1)  # (n_terms, n)
+        reset_pose = [""] * self.num_envs
+        for start, rows in zip(self._starts, resets):
+            for i, pose in rows:
+                reset_pose[start + i] = pose
+        infos = {
+            "final_obs": cat("final_obs"),
+            "done": cat("done"),
+            "diverged": cat("diverged"),
+            "episode_return": cat("episode_return"),
+            "episode_length": cat("episode_length"),
+            "reward_terms": {name: terms[j] for j, name in enumerate(self.reward_names)},
+            "foot_contacts": cat("foot_contacts"),
+            "body_contact": cat("body_contact"),
+            "time": cat("time"),
+            "reset_pose": reset_pose,
+            "goal": cat("goal"),
+        }
+        return cat("obs"), cat("reward"), cat("terminated"), cat("truncated"), infos
 
     # --- exact save / restore -------------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:

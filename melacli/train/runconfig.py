@@ -35,6 +35,12 @@ class TrainConfig(StrictModel):
         description="worker processes stepping the environments, free of the learner's GIL "
         "(0: threads of this process; same results either way)",
     )
+    env_path: Literal["batch", "reference"] = Field(
+        "batch",
+        description="how a step of the envs is computed: batch (observations, rewards and "
+        "terminations in numpy over the whole batch) or reference (each env's own "
+        "LocomotionEnv.step); equal to 1e-9",
+    )
     epoch_samples: int = Field(
         5000, ge=1, description="samples per 'episode' of the paper's curves"
     )

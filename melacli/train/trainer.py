@@ -192,9 +192,9 @@ class Trainer:
         self._learner: ThreadPoolExecutor | None = None
         self._writer: MetricsWriter | None = None
         self.venv: VectorEnv | ProcVectorEnv = (
-            ProcVectorEnv(self.task, t.n_envs, cfg.env, t.env_processes, t.seed)
+            ProcVectorEnv(self.task, t.n_envs, cfg.env, t.env_processes, t.seed, path=t.env_path)
             if t.env_processes > 0
-            else VectorEnv(self.task, t.n_envs, cfg.env, t.n_threads, t.seed)
+            else VectorEnv(self.task, t.n_envs, cfg.env, t.n_threads, t.seed, path=t.env_path)
         )
         try:
             self._build(cfg, actor, kind, stage, device, extra_meta)
