@@ -110,6 +110,41 @@ def test_bench_train_ratio_and_rows(monkeypatch: pytest.MonkeyPatch) -> None:
     assert by["mela (fast)"]["runs"] == speeds["mela (fast)"]
 
 
+def test_bench_train_reference_env_row(monkeypatch: pytest.MonkeyPatch) -> None:
+    """--reference-env adds the preset with the env chain before the batch path (its
+    overrides reach the run) and the before/after ratio on the preset's row."""
+    import melacli.bench.train as bt
+
+    speeds = {"mela (fast)": 1300.0, "mela (fast, reference env)": 1000.0, "mela (plain)": 200.0}
+    seen: dict[str, list[str]] = {}
+
+    def fake(module: str, fn: str, kwargs: dict[str, Any], progress: Any, label: str) -> dict:
+        name = label.split("] ")[1].rstrip(": ")
+        seen[name] = kwargs["overrides"]
+        return {
+            "samples": kwargs["samples"],
+            "timed_samples": kwargs["samples"] - kwargs["warmup"],
+            "samples_per_s": speeds[name],
+            "cpu": 1.5,
+            "updates": 10,
+            "sample_updates_per_sample": 25.6,
+            "wall_s": 3.0,
+            "settings": fn,
+            "peak_rss_mb": 400.0,
+        }
+
+    monkeypatch.setattr(bt, "run_isolated", fake)
+    rows = bt.bench_train(samples=1000, warmup=100, include_sb3=False, reference_env=True)
+    assert [r["name"] for r in rows] == list(speeds)
+    assert seen["mela (fast, reference env)"][-2:] == bt.REFERENCE_ENV
+    assert not set(bt.REFERENCE_ENV) & set(seen["mela (fast)"])
+    assert rows[0]["ratio_to_reference_env"] == pytest.approx(1.3)
+    # the overrides are real settings of the loop
+    cfg = bt.resolve_config("fall-recovery", "fast", bt.REFERENCE_ENV, 1000, 100)
+    assert (cfg.train.env_path, cfg.train.env_ipc) == ("reference", "pipe")
+    assert "reference env path, pipe IPC" in bt._settings(cfg)
+
+
 def test_bench_train_without_sb3_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
     import melacli.bench.train as bt
 

@@ -8,6 +8,10 @@ Rows (see :func:`bench_train`):
 - ``mela (<preset>)``: :class:`melacli.train.trainer.Trainer` exactly as ``mela pretrain`` runs
   it with the preset (default ``fast``: bf16 autocast, batch 256, one update per 10 samples, 10 envs
   in one worker process, updates overlapping env stepping in a learner thread);
+- ``mela (<preset>, reference env)`` (``reference_env=True``): the preset's loop with the env
+  chain as it was before the batch path: each env's own ``LocomotionEnv.step`` and the worker's
+  answer pickled through a pipe (``train.env_path=reference``, ``train.env_ipc=pipe``), for a
+  before/after ratio in one run;
 - ``mela (plain)``: the same loop with the paper's plain settings: fp32, batch 128, one update
   per sample, one env, no overlap;
 - ``sb3 SAC``: ``stable_baselines3.SAC`` (optional dependency ``mela[bench]``) with the same
@@ -47,6 +51,9 @@ PLAIN = [
     "train.env_processes=0",
 ]
 """``--set`` overrides of the paper's plain loop (applied after the preset and user overrides)."""
+
+REFERENCE_ENV = ["train.env_path=reference", "train.env_ipc=pipe"]
+"""``--set`` overrides of the env chain before the batch path (per-env steps, pickled IPC)."""
 
 SB3_BATCH = 256
 SB3_HINT = "stable-baselines3 is not installed: pip install 'mela[bench]' (or skip it: --no-sb3)"
@@ -147,9 +154,11 @@ def _settings(cfg: Any) -> str:
     where = (
         f"in {t.env_processes} process(es)" if t.env_processes else f"on {t.n_threads} thread(s)"
     )
+    ipc = f", {t.env_ipc} IPC" if t.env_processes else ""
     return (
         f"{dtype}, batch {s.batch_size}, UTD {s.updates_per_step:g}, {t.n_envs} env(s) {where}, "
-        f"overlap {'on' if t.overlap else 'off'}, torch {t.torch_threads} thread(s)"
+        f"{t.env_path} env path{ipc}, overlap {'on' if t.overlap else 'off'}, "
+        f"torch {t.torch_threads} thread(s)"
     )
 
 
@@ -284,6 +293,7 @@ def bench_train(
     include_sb3: bool = True,
     sb3_threads: int | None = None,
     progress: Progress | None = None,
+    reference_env: bool = False,
 ) -> list[dict[str, Any]]:
     """Train each configuration for ``samples`` samples (``warmup`` of them random) in a fresh
     subprocess, ``repeats`` rounds; return one row per configuration.
@@ -300,6 +310,9 @@ def bench_train(
         sb3_threads: torch intra-op threads of the SB3 run; None = torch's default (all
             cores), the fair setting for a one-process loop.
         progress: called with status lines.
+        reference_env: also time the preset with the env chain before the batch path (see
+            the module docstring); its row's ``ratio_to_reference_env`` is then set on the
+            preset's row too.
 
     Returns:
         Rows with keys ``name``, ``settings``, ``samples``, ``timed_samples`` (post-warm-up),
@@ -324,10 +337,14 @@ def bench_train(
     resolve_config(stage, preset, extra, samples, warmup)
     resolve_config(stage, preset, [*extra, *PLAIN], samples, warmup)
     me = __name__
+    fast_name = f"mela ({preset or 'defaults'})"
+    ref_name = f"mela ({preset or 'defaults'}, reference env)"
     configs: list[tuple[str, str, dict[str, Any]]] = [
-        (f"mela ({preset or 'defaults'})", "mela_run", {"overrides": extra}),
-        ("mela (plain)", "mela_run", {"overrides": [*extra, *PLAIN]}),
+        (fast_name, "mela_run", {"overrides": extra}),
     ]
+    if reference_env:
+        configs.append((ref_name, "mela_run", {"overrides": [*extra, *REFERENCE_ENV]}))
+    configs.append(("mela (plain)", "mela_run", {"overrides": [*extra, *PLAIN]}))
     if include_sb3:
         configs.append(("sb3 SAC", "sb3_run", {"overrides": extra, "sb3_threads": sb3_threads}))
     results: dict[str, list[dict[str, Any]]] = {name: [] for name, _, _ in configs}
@@ -362,10 +379,16 @@ def bench_train(
                 "runs": sps,
             }
         )
+    ref = next((row for row in rows if row["name"] == ref_name), None)
+    if ref is not None and ref["samples_per_s"]:
+        fast = rows[0]
+        if fast["samples_per_s"] is not None:
+            fast["ratio_to_reference_env"] = fast["samples_per_s"] / ref["samples_per_s"]
+            fast["target"] = ">= 1.25x reference env"
     sb3 = next((row for row in rows if row["name"] == "sb3 SAC"), None)
     if sb3 is not None and sb3["samples_per_s"]:
         for row in rows:
             if row["samples_per_s"] is not None:
                 row["ratio"] = row["samples_per_s"] / sb3["samples_per_s"]
-        rows[0]["target"] = ">= 10x sb3"
+        rows[0]["target"] = ", ".join(t for t in (rows[0]["target"], ">= 10x sb3") if t)
     return rows

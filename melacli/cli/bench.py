@@ -104,6 +104,14 @@ def register(bench_app: typer.Typer) -> None:
             int | None,
             typer.Option(min=1, help="torch threads of the SB3 run [default: torch's, all cores]"),
         ] = None,
+        reference_env: Annotated[
+            bool,
+            typer.Option(
+                "--reference-env/--no-reference-env",
+                help="also time the preset with the env chain before the batch path "
+                "(per-env LocomotionEnv.step, pickled IPC): a before/after ratio in one run",
+            ),
+        ] = False,
         out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
     ) -> None:
         """Samples/s of mela's pretrain loop (preset and plain settings) vs SB3 SAC, same env,
@@ -121,6 +129,7 @@ def register(bench_app: typer.Typer) -> None:
                 include_sb3=sb3,
                 sb3_threads=sb3_threads,
                 progress=lambda msg: status.update(msg),
+                reference_env=reference_env,
             )
         cols = [
             "name",
@@ -138,6 +147,11 @@ def register(bench_app: typer.Typer) -> None:
         console.print(table(title, cols, [[r[c] for c in cols] for r in rows]))
         for r in rows:
             console.print(f"{r['name']}: {r['settings']}", highlight=False)
+            if r.get("ratio_to_reference_env") is not None:
+                console.print(
+                    f"{r['name']} / reference env: {r['ratio_to_reference_env']:.3f}x",
+                    highlight=False,
+                )
         _save_bench(out, "train", rows)
 
     @bench_app.command("memory")

@@ -41,6 +41,11 @@ class TrainConfig(StrictModel):
         "terminations in numpy over the whole batch) or reference (each env's own "
         "LocomotionEnv.step); equal to 1e-9",
     )
+    env_ipc: Literal["shm", "pipe"] = Field(
+        "shm",
+        description="how env worker processes return a step: shm (shared memory) or pipe "
+        "(pickled); same results",
+    )
     epoch_samples: int = Field(
         5000, ge=1, description="samples per 'episode' of the paper's curves"
     )

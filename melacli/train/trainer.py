@@ -192,7 +192,15 @@ class Trainer:
         self._learner: ThreadPoolExecutor | None = None
         self._writer: MetricsWriter | None = None
         self.venv: VectorEnv | ProcVectorEnv = (
-            ProcVectorEnv(self.task, t.n_envs, cfg.env, t.env_processes, t.seed, path=t.env_path)
+            ProcVectorEnv(
+                self.task,
+                t.n_envs,
+                cfg.env,
+                t.env_processes,
+                t.seed,
+                path=t.env_path,
+                ipc=t.env_ipc,
+            )
             if t.env_processes > 0
             else VectorEnv(self.task, t.n_envs, cfg.env, t.n_threads, t.seed, path=t.env_path)
         )
