@@ -37,6 +37,18 @@ from melacli.errors import MelaError
 _STATE = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL | mujoco.mjtState.mjSTATE_ACT
 
 
+@dataclass(frozen=True)
+class _DataViews:
+    """Numpy views of one MjData's fields that a batch step reads or writes."""
+
+    ctrl: np.ndarray  # (nu,)
+    actuator_force: np.ndarray  # (nu,) Nm
+    warnings: np.ndarray  # (mjNWARNING,) counters
+    geom_xpos: np.ndarray  # (ngeom, 3) m
+    cvel: np.ndarray  # (nbody, 6) com-based spatial velocity (ang, lin)
+    subtree_com: np.ndarray  # (nbody, 3) m
+
+
 @dataclass
 class BatchStep:
     """What one batch step gives, over ``n`` robots (see :meth:`BatchStepper.finish`)."""
@@ -111,6 +123,14 @@ class BatchStepper:
         self.n = n = len(envs)
         self.datas = [e.physics.data for e in envs]
         self.models = [e.model for e in envs]
+        # numpy views of the MjData fields read every step, made once (they stay valid for the
+        # MjData's life): one attribute lookup through the bindings costs more than the copy
+        self._views = [
+            _DataViews(
+                d.ctrl, d.actuator_force, d.warning.number, d.geom_xpos, d.cvel, d.subtree_com
+            )
+            for d in self.datas
+        ]
         idx = e0.physics.idx
         self.idx = idx
         m = e0.model
@@ -120,7 +140,7 @@ class BatchStepper:
         self._qvel = self._state[:, m.nq : m.nq + m.nv]
         self._act_all = self._state[:, m.nq + m.nv :]
         self._force = np.zeros((n, m.nu))
-        self._warn = np.zeros((n, 3), dtype=np.int64)
+        self._warn = np.zeros((n, len(self._views[0].warnings)), dtype=np.int64)
         self._foot_body = m.geom_bodyid[idx.foot_geoms].copy()
         self._foot_radius = m.geom_size[idx.foot_geoms, 0].copy()
         n_feet = len(idx.foot_geoms)
@@ -210,20 +230,19 @@ class BatchStepper:
         feet, fb, trunk = self.idx.foot_geoms, self._foot_body, self.idx.trunk
         need_feet = self._feet_needed
         for i in rows:
-            m, d = self.models[i], self.datas[i]
-            d.ctrl[ia] = ctrl[i]
+            m, d, v = self.models[i], self.datas[i], self._views[i]
+            v.ctrl[ia] = ctrl[i]
             t0 = perf_counter()
             mujoco.mj_step(m, d, nstep=self.nstep)
             self.mj_step_s[i] += perf_counter() - t0
             mujoco.mj_getState(m, d, self._state[i], _STATE)
-            self._force[i] = d.actuator_force
-            n = d.warning.number
-            self._warn[i] = (n[_BADQPOS], n[_BADQVEL], n[_BADQACC])
+            self._force[i] = v.actuator_force
+            self._warn[i] = v.warnings
             self._contacts[i] = d.contact.geom
             if need_feet:
-                self._foot_xpos[i] = d.geom_xpos[feet]
-                self._foot_cvel[i] = d.cvel[fb]
-                self._com[i] = d.subtree_com[trunk]
+                self._foot_xpos[i] = v.geom_xpos[feet]
+                self._foot_cvel[i] = v.cvel[fb]
+                self._com[i] = v.subtree_com[trunk]
             self._goal[i] = self.envs[i].goal
 
     # --- the batch computation -----------------------------------------------------------------
@@ -308,7 +327,8 @@ class BatchStepper:
             finite = np.isfinite(np.add.reduce(qpos, axis=1)) & (
                 np.max(np.abs(qvel), axis=1, initial=0.0) < 1e3
             )
-        diverged = ~finite | (self._warn.sum(axis=1) > self._bad0)
+        unstable = self._warn[:, _BADQPOS] + self._warn[:, _BADQVEL] + self._warn[:, _BADQACC]
+        diverged = ~finite | (unstable > self._bad0)
         if diverged.any():
             with np.errstate(all="ignore"):
                 return self._finish(diverged)
