@@ -5,8 +5,9 @@ Inside: :mod:`~melacli.env.robot` (MJCF names, joint table, action bounds), ``ph
 (state accessors on MuJoCo data), ``control`` (action filter), ``gait`` (reference trot),
 ``rewards`` (table S3 terms), ``tasks`` (the three tasks and their weights), ``config`` (the
 env's config models), ``layout`` (the 25-float observation), ``poses`` and ``keyframes``,
-``locomotion`` (:class:`LocomotionEnv`), ``vector`` and ``procvec`` (batches on threads or
-worker processes), ``watch`` (scripted rollouts for ``mela env watch``).
+``locomotion`` (:class:`LocomotionEnv`, the per-env reference), ``batch`` and ``batch_rewards``
+(one step of many envs in numpy over stacked arrays), ``vector`` and ``procvec`` (batches on
+threads or worker processes), ``watch`` (scripted rollouts for ``mela env watch``).
 
 May import only :mod:`melacli.config`, :mod:`melacli.errors` and :mod:`melacli.paths`; never
 nets, train, eval, export, analysis, bench or the CLI.

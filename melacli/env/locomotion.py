@@ -50,6 +50,9 @@ class LocomotionEnv(gym.Env):
     does not use set to 0. Action: float32 (12,) in [-1, 1], mapped to joint references by
     ``self.action_map`` (:class:`melacli.env.control.ActionMap` of ``env.action``). Reward: in
     [0, 1], the table S4 weighted sum of the table S3 terms, each term in ``info["reward_terms"]``.
+
+    This per-env ``step`` is the reference implementation: :class:`melacli.env.vector.VectorEnv`
+    computes the same step for many envs at once (:mod:`melacli.env.batch`), tested against it.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
