@@ -38,6 +38,10 @@ def test_bench_train_mela_rows() -> None:
             assert _finite(r[k]) and r[k] > 0, (r["name"], k, r[k])
         assert r["ratio"] is None  # no SB3 row to divide by
     plain = rows[1]
+    # CPU per step, split between this process and the env worker (fast: one worker process)
+    assert _finite(rows[0]["main_cpu_ms_per_step"]) and rows[0]["main_cpu_ms_per_step"] > 0
+    assert _finite(rows[0]["worker_cpu_ms_per_step"]) and rows[0]["worker_cpu_ms_per_step"] > 0
+    assert plain["worker_cpu_ms_per_step"] is None  # no worker process
     assert "fp32, batch 128, UTD 1, 1 env(s)" in plain["settings"]
     assert "overlap off" in plain["settings"]
     # one update per post-warm-up sample, batch 128

@@ -24,7 +24,11 @@ Rows (see :func:`bench_train`):
 updates): from the metrics row at the warm-up to the last row, less the time of the final
 evaluation, which every mela run ends with (one episode here). ``ratio`` divides by SB3's
 figure. ``sample_updates_per_sample`` is updates x batch per post-warm-up sample (the reuse of
-each sample; the paper's setting is 128). ``peak_rss_mb`` is the child process's peak resident
+each sample; the paper's setting is 128). ``main_cpu_ms_per_step`` and
+``worker_cpu_ms_per_step`` are the CPU milliseconds per policy step of the batch spent by the
+training process (learner thread included) and by its env worker processes: on a machine
+shared with other work, where wall-clock rates follow the other work's load, they still show
+what a change costs. ``peak_rss_mb`` is the child process's peak resident
 memory (whole run). Medians over ``repeats`` rounds (configurations interleaved).
 """
 
@@ -111,11 +115,18 @@ def mela_run(
         finally:
             eval_s[0] += time.perf_counter() - t
 
-    marks: list[tuple[int, float, float, float, int]] = []
+    marks: list[tuple[int, float, float, float, int, float]] = []
 
     def report(row: dict[str, Any]) -> None:
         marks.append(
-            (row["samples"], time.perf_counter(), _cpu_seconds(), eval_s[0], row["updates"])
+            (
+                row["samples"],
+                time.perf_counter(),
+                _cpu_seconds(),
+                eval_s[0],
+                row["updates"],
+                time.process_time(),
+            )
         )
         if progress is not None:
             progress(f"{row['samples']:,}/{samples:,} samples, {row['samples_per_s']:,.0f}/s")
@@ -124,7 +135,7 @@ def mela_run(
     try:
         with tempfile.TemporaryDirectory(prefix="mela-bench-train-") as tmp:
             t0, c0 = time.perf_counter(), _cpu_seconds()
-            marks.append((0, t0, c0, 0.0, 0))
+            marks.append((0, t0, c0, 0.0, 0, time.process_time()))
             result = pretrain(stage, cfg, Path(tmp), Path(tmp) / "run", report=report)
             wall = time.perf_counter() - t0
     finally:
@@ -134,7 +145,15 @@ def mela_run(
     span = (end[1] - start[1]) - (end[3] - start[3])
     n = end[0] - start[0]
     updates = end[4] - start[4]
+    steps = n / cfg.train.n_envs
+    # CPU per policy step of the batch: this process (learner, acting, replay, IPC) and the env
+    # workers; on a shared machine these move less than wall-clock rates (the final evaluation,
+    # which runs in this process, is left out of both)
+    main_cpu = (end[5] - start[5]) - (end[3] - start[3])
+    worker_cpu = (end[2] - start[2]) - (end[5] - start[5])
     return {
+        "main_cpu_ms_per_step": 1e3 * main_cpu / steps if steps else None,
+        "worker_cpu_ms_per_step": 1e3 * worker_cpu / steps if cfg.train.env_processes else None,
         "samples": result.samples,
         "timed_samples": n,
         "samples_per_s": n / span if span > 0 else None,
@@ -146,6 +165,12 @@ def mela_run(
         "wall_s": wall,
         "settings": _settings(cfg),
     }
+
+
+def _median_of(runs: list[dict[str, Any]], key: str) -> float | None:
+    """Median of ``key`` over the runs that have it (None if none do)."""
+    values = [x[key] for x in runs if x.get(key) is not None]
+    return statistics.median(values) if values else None
 
 
 def _settings(cfg: Any) -> str:
@@ -294,6 +319,7 @@ def bench_train(
     sb3_threads: int | None = None,
     progress: Progress | None = None,
     reference_env: bool = False,
+    include_plain: bool = True,
 ) -> list[dict[str, Any]]:
     """Train each configuration for ``samples`` samples (``warmup`` of them random) in a fresh
     subprocess, ``repeats`` rounds; return one row per configuration.
@@ -311,8 +337,8 @@ def bench_train(
             cores), the fair setting for a one-process loop.
         progress: called with status lines.
         reference_env: also time the preset with the env chain before the batch path (see
-            the module docstring); its row's ``ratio_to_reference_env`` is then set on the
-            preset's row too.
+            the module docstring); the preset's row then gets ``ratio_to_reference_env``.
+        include_plain: also time the paper's plain loop (the slowest row by far).
 
     Returns:
         Rows with keys ``name``, ``settings``, ``samples``, ``timed_samples`` (post-warm-up),
@@ -344,7 +370,8 @@ def bench_train(
     ]
     if reference_env:
         configs.append((ref_name, "mela_run", {"overrides": [*extra, *REFERENCE_ENV]}))
-    configs.append(("mela (plain)", "mela_run", {"overrides": [*extra, *PLAIN]}))
+    if include_plain:
+        configs.append(("mela (plain)", "mela_run", {"overrides": [*extra, *PLAIN]}))
     if include_sb3:
         configs.append(("sb3 SAC", "sb3_run", {"overrides": extra, "sb3_threads": sb3_threads}))
     results: dict[str, list[dict[str, Any]]] = {name: [] for name, _, _ in configs}
@@ -374,6 +401,8 @@ def bench_train(
                 if any(x["cpu"] is not None for x in runs)
                 else None,
                 "peak_rss_mb": max(x["peak_rss_mb"] for x in runs),
+                "main_cpu_ms_per_step": _median_of(runs, "main_cpu_ms_per_step"),
+                "worker_cpu_ms_per_step": _median_of(runs, "worker_cpu_ms_per_step"),
                 "wall_s": statistics.median(x["wall_s"] for x in runs),
                 "target": "",
                 "runs": sps,

@@ -112,6 +112,9 @@ def register(bench_app: typer.Typer) -> None:
                 "(per-env LocomotionEnv.step, pickled IPC): a before/after ratio in one run",
             ),
         ] = False,
+        plain: Annotated[
+            bool, typer.Option("--plain/--no-plain", help="also time the paper's plain loop")
+        ] = True,
         out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
     ) -> None:
         """Samples/s of mela's pretrain loop (preset and plain settings) vs SB3 SAC, same env,
@@ -130,6 +133,7 @@ def register(bench_app: typer.Typer) -> None:
                 sb3_threads=sb3_threads,
                 progress=lambda msg: status.update(msg),
                 reference_env=reference_env,
+                include_plain=plain,
             )
         cols = [
             "name",
@@ -137,6 +141,8 @@ def register(bench_app: typer.Typer) -> None:
             "ratio",
             "sample_updates_per_sample",
             "cpu",
+            "main_cpu_ms_per_step",
+            "worker_cpu_ms_per_step",
             "peak_rss_mb",
             "wall_s",
             "target",
