@@ -19,9 +19,10 @@ Rows (see :func:`bench_env`):
 - ``VectorEnv batch``: the batch path (:mod:`melacli.env.batch`) on 1 and 2 threads: per env
   only ctrl, ``mj_step`` and a copy of its fields, the rest numpy over the batch.
 
-The batch path also times its own ``mj_step`` calls, so its overhead is given twice: against the
-``raw mj_step`` row (other states: the raw robots never reset) and against the physics time of
-exactly the states it stepped ("same states").
+The batch path also times its own ``mj_step`` calls (thread CPU time), so its overhead is given
+twice: against the ``raw mj_step`` row (other states: the raw robots never reset, and wall time)
+and against the physics CPU time of exactly the states it stepped ("same states", steadier on
+a shared machine).
 """
 
 from __future__ import annotations
@@ -221,9 +222,12 @@ def bench_env(
     vroll = VectorEnv(task, n_envs, n_threads=1, seed=seed)
     vroll.reset()
     rollout_step, rollout_close = _raw_rollout(_Raw(vroll, actions), 2)
-    batch_k = {"k": 0}
 
     def vec_step(v: VectorEnv) -> Callable[[], int]:
+        # each batch its own action sequence: the reference and batch rows, on the same seeds,
+        # go through the same states (the paths agree to 1e-16)
+        batch_k = {"k": 0}
+
         def step() -> int:
             k = batch_k["k"]
             batch_k["k"] += 1
@@ -246,7 +250,7 @@ def bench_env(
     sps: list[list[float]] = [[] for _ in configs]
     cps: list[list[float]] = [[] for _ in configs]
     cpu: list[list[float]] = [[] for _ in configs]
-    # the batch path's share of wall time inside its own mj_step calls, per repeat (1 thread)
+    # the batch path's share of its CPU time inside its own mj_step calls, per repeat (1 thread)
     own_physics: list[float] = []
     stepper = b1._batch
     assert stepper is not None
@@ -254,12 +258,12 @@ def bench_env(
         for _ in range(repeats):
             for j, (name, threads, _, fn) in enumerate(configs):
                 before = float(stepper.mj_step_s.sum())
-                t0 = time.perf_counter()
+                c0 = time.process_time()
                 s, sc, c = _timed(fn, seconds)
                 if (name, threads) == ("VectorEnv batch", 1):
                     # _timed's warm-up step is inside both times
-                    wall = time.perf_counter() - t0
-                    own_physics.append((float(stepper.mj_step_s.sum()) - before) / wall)
+                    spent = time.process_time() - c0
+                    own_physics.append((float(stepper.mj_step_s.sum()) - before) / spent)
                 sps[j].append(s)
                 cps[j].append(sc)
                 cpu[j].append(c)
@@ -321,11 +325,24 @@ def bench_env(
         derived("VectorEnv reference overhead over raw", raw_1 / ref_1 - 1.0, ""),
         derived("VectorEnv batch overhead over raw", raw_1 / bat_1 - 1.0, "<= 0.15"),
         derived(
-            "VectorEnv batch overhead over its own mj_step (same states)",
+            "VectorEnv batch overhead over its own mj_step (same states, CPU time)",
             1.0 / statistics.median(own_physics) - 1.0,
             "<= 0.15",
         ),
+        derived(
+            "VectorEnv reference overhead over the same mj_step (CPU time)",
+            (1.0 / statistics.median(own_physics))
+            * by_cpu[("VectorEnv batch", 1)]
+            / by_cpu[("VectorEnv reference", 1)]
+            - 1.0,
+            "",
+        ),
         derived("VectorEnv batch / reference (1 thread)", bat_1 / ref_1, ""),
+        derived(
+            "VectorEnv batch / reference (1 thread, CPU time)",
+            by_cpu[("VectorEnv batch", 1)] / by_cpu[("VectorEnv reference", 1)],
+            "",
+        ),
         derived("raw mj_step 2 threads / 1 thread", raw_scaling, ""),
         derived("VectorEnv reference 2 threads / 1 thread", ref_2 / ref_1, ""),
         derived("VectorEnv batch 2 threads / 1 thread", bat_2 / bat_1, ""),

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from time import perf_counter
+from time import thread_time
 
 import mujoco
 import numpy as np
@@ -176,8 +176,8 @@ class BatchStepper:
         self._bad0 = np.zeros(n, dtype=np.int64)
         self._goal = np.zeros((n, 2))
         self.mj_step_s = np.zeros(n)
-        """(n,) wall seconds spent inside ``mj_step`` per env so far (the raw physics time of
-        exactly the states this batch visited; ``mela bench env`` reads it)."""
+        """(n,) CPU seconds (of the stepping thread) spent inside ``mj_step`` per env so far:
+        the raw physics cost of exactly the states this batch visited (``mela bench env``)."""
         self.sync(range(n))
 
     # --- state exchange with the envs ----------------------------------------------------------
@@ -232,9 +232,9 @@ class BatchStepper:
         for i in rows:
             m, d, v = self.models[i], self.datas[i], self._views[i]
             v.ctrl[ia] = ctrl[i]
-            t0 = perf_counter()
+            t0 = thread_time()
             mujoco.mj_step(m, d, nstep=self.nstep)
-            self.mj_step_s[i] += perf_counter() - t0
+            self.mj_step_s[i] += thread_time() - t0
             mujoco.mj_getState(m, d, self._state[i], _STATE)
             self._force[i] = v.actuator_force
             self._warn[i] = v.warnings
