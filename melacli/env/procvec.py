@@ -58,7 +58,7 @@ def _step_layout(n: int, n_terms: int) -> dict[str, tuple[tuple[int, ...], type]
     """Name -> (shape, dtype) of the arrays in a worker's shared block for ``n`` envs and
     ``n_terms`` reward terms: the actions in, everything ``VectorEnv.step`` returns out."""
     return {
-        "actions": ((n, layout.ACT_DIM), np.float32),
+        "actions": ((n, layout.ACT_DIM), np.float64),  # float32 and float64 both travel exact
         "obs": ((n, layout.OBS_DIM), np.float32),
         "final_obs": ((n, layout.OBS_DIM), np.float32),
         "reward": ((n,), np.float64),
