@@ -104,6 +104,17 @@ def register(bench_app: typer.Typer) -> None:
             int | None,
             typer.Option(min=1, help="torch threads of the SB3 run [default: torch's, all cores]"),
         ] = None,
+        reference_env: Annotated[
+            bool,
+            typer.Option(
+                "--reference-env/--no-reference-env",
+                help="also time the preset with the env chain before the batch path "
+                "(per-env LocomotionEnv.step, pickled IPC): a before/after ratio in one run",
+            ),
+        ] = False,
+        plain: Annotated[
+            bool, typer.Option("--plain/--no-plain", help="also time the paper's plain loop")
+        ] = True,
         out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
     ) -> None:
         """Samples/s of mela's pretrain loop (preset and plain settings) vs SB3 SAC, same env,
@@ -121,6 +132,8 @@ def register(bench_app: typer.Typer) -> None:
                 include_sb3=sb3,
                 sb3_threads=sb3_threads,
                 progress=lambda msg: status.update(msg),
+                reference_env=reference_env,
+                include_plain=plain,
             )
         cols = [
             "name",
@@ -128,6 +141,8 @@ def register(bench_app: typer.Typer) -> None:
             "ratio",
             "sample_updates_per_sample",
             "cpu",
+            "main_cpu_ms_per_step",
+            "worker_cpu_ms_per_step",
             "peak_rss_mb",
             "wall_s",
             "target",
@@ -138,6 +153,11 @@ def register(bench_app: typer.Typer) -> None:
         console.print(table(title, cols, [[r[c] for c in cols] for r in rows]))
         for r in rows:
             console.print(f"{r['name']}: {r['settings']}", highlight=False)
+            if r.get("ratio_to_reference_env") is not None:
+                console.print(
+                    f"{r['name']} / reference env: {r['ratio_to_reference_env']:.3f}x",
+                    highlight=False,
+                )
         _save_bench(out, "train", rows)
 
     @bench_app.command("memory")
