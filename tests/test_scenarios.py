@@ -251,7 +251,7 @@ def test_parameter_errors_are_one_line_and_list_the_choices() -> None:
     with pytest.raises(MelaError) as e:
         get_scenario("nope")
     assert "flat" in str(e.value) and "box-impact" in str(e.value) and "\n" not in str(e.value)
-    with pytest.raises(MelaError, match="no scenario has this parameter"):
+    with pytest.raises(MelaError, match="no chosen scenario has this parameter"):
         select("all", ["bogus=1"])
     chosen = dict((s.name, p) for s, p in select("all", ["scale=1.3", "episode_s=2"]))
     assert chosen["mass"].scale == 1.3 and chosen["flat"].episode_s == 2
@@ -313,3 +313,14 @@ def test_push_while_turning_keeps_the_goal_to_the_left() -> None:
     delta = g - env.physics.base_pos()[:2]
     bearing = math.degrees(math.atan2(delta[1], delta[0]) - env.physics.yaw())
     assert bearing == pytest.approx(60.0, abs=1e-6)
+
+
+def test_a_comma_list_selects_those_scenarios_and_routes_each_override() -> None:
+    chosen = select("flat,steering-on-spot,flat", ["radius_m=0.5", "lead_m=2"])
+    assert [s.name for s, _ in chosen] == ["flat", "steering-on-spot"]
+    flat, steer = (p for _, p in chosen)
+    assert flat.lead_m == 2.0 and steer.radius_m == 0.5  # each key where it exists
+    with pytest.raises(MelaError, match="no chosen scenario has this parameter"):
+        select("flat,steering-on-spot", ["friction=0.2"])
+    with pytest.raises(MelaError, match="not-a-scenario"):
+        select("flat,not-a-scenario")

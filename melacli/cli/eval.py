@@ -118,7 +118,7 @@ def register(app: typer.Typer) -> None:
     @user_errors
     def eval_cmd(
         scenario: Annotated[
-            str, typer.Option(help="scenario name or all (see the list in the error message)")
+            str, typer.Option(help="scenario name, a comma list (flat,target-following) or all")
         ],
         policy: Annotated[
             list[str] | None,

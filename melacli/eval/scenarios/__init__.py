@@ -87,22 +87,27 @@ def get_scenario(name: str) -> Scenario:
 
 
 def select(name: str, overrides: Sequence[str] = ()) -> list[tuple[Scenario, ScenarioParams]]:
-    """Scenarios and their params for ``--scenario NAME|all`` and ``--set`` overrides.
+    """Scenarios and their params for ``--scenario NAME|A,B,...|all`` and ``--set`` overrides.
 
-    With ``all``, each override applies to the scenarios that have that parameter; a key that
-    no scenario has is an error.
+    With ``all`` or a comma-separated list, each override applies to the chosen scenarios that
+    have that parameter; a key that none of them has is an error.
     """
-    if name != "all":
+    if name != "all" and "," not in name:
         s = get_scenario(name)
         return [(s, s.params(overrides))]
+    if name == "all":
+        chosen = list(SCENARIOS.values())
+    else:
+        names = [n.strip() for n in name.split(",") if n.strip()]
+        chosen = [get_scenario(n) for n in dict.fromkeys(names)]
     keys = {o.split("=", 1)[0].strip().split(".")[0] for o in overrides}
-    known = {k for s in SCENARIOS.values() for k in s.param_names()}
+    known = {k for s in chosen for k in s.param_names()}
     for k in sorted(keys - known):
         raise MelaError(
-            f"--set {k}: no scenario has this parameter; valid: {', '.join(sorted(known))}"
+            f"--set {k}: no chosen scenario has this parameter; valid: {', '.join(sorted(known))}"
         )
     out = []
-    for s in SCENARIOS.values():
+    for s in chosen:
         mine = [o for o in overrides if o.split("=", 1)[0].strip().split(".")[0] in s.param_names()]
         out.append((s, s.params(mine)))
     return out
