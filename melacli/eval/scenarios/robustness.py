@@ -77,6 +77,14 @@ def leg_actuators(m: mujoco.MjModel, legs: str) -> np.ndarray:
     return np.array(ids)
 
 
+def policy_step_window(env: Any, t: float, at_s: float, duration_s: float) -> tuple[bool, bool]:
+    """For a hook at time ``t``: (this policy step starts the window ``[at_s, at_s +
+    duration_s)``, this step lies inside it), counted in whole policy steps of ``env.period``."""
+    k = int(round(t / env.period))
+    k0 = int(round(at_s / env.period))
+    return k == k0, k0 <= k < k0 + int(round(duration_s / env.period))
+
+
 class MotorFailure(DisturbanceScenario):
     """The front or rear legs' motors give zero torque for ``duration_s`` from ``at_s``
     (fig. S15C-D): their PD gain and bias are zeroed at the policy-step boundary, so the
@@ -92,11 +100,9 @@ class MotorFailure(DisturbanceScenario):
             state["ids"] = leg_actuators(m, p.legs)
             state["gain"] = m.actuator_gainprm[state["ids"]].copy()
             state["bias"] = m.actuator_biasprm[state["ids"]].copy()
-        k = int(round(t / env.period))
-        k0 = int(round(p.at_s / env.period))
-        k1 = k0 + int(round(p.duration_s / env.period))
+        _, active = policy_step_window(env, t, p.at_s, p.duration_s)
         ids = state["ids"]
-        if k0 <= k < k1:
+        if active:
             m.actuator_gainprm[ids] = 0.0
             m.actuator_biasprm[ids] = 0.0
         else:
@@ -266,20 +272,13 @@ class Push(DisturbanceScenario):
     def hook(self, env, t, p, state):  # type: ignore[no-untyped-def]
         super().hook(env, t, p, state)
         assert isinstance(p, PushParams)
-        d = env.physics.data
-        if "trunk" not in state:
-            state["trunk"] = mujoco.mj_name2id(
-                env.model, mujoco.mjtObj.mjOBJ_BODY, robot.TRUNK_BODY
-            )
-        k = int(round(t / env.period))
-        k0 = int(round(p.at_s / env.period))
-        k1 = k0 + int(round(p.duration_s / env.period))
-        b = state["trunk"]
-        if k == k0:
+        first, active = policy_step_window(env, t, p.at_s, p.duration_s)
+        if first:
             a = env.physics.yaw() + math.radians(PUSH_DIRECTIONS[p.direction])
             state["force"] = p.force_n * np.array([math.cos(a), math.sin(a), 0.0])
-        d.xfrc_applied[b, :3] = state["force"] if k0 <= k < k1 else 0.0
-        d.xfrc_applied[b, 3:] = 0.0
+        frc = env.physics.data.xfrc_applied[env.physics.idx.trunk]
+        frc[:3] = state["force"] if active else 0.0
+        frc[3:] = 0.0
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """No fall from the push on and ends upright (last second), or a fall after the push
@@ -288,11 +287,10 @@ class Push(DisturbanceScenario):
         assert isinstance(p, PushParams)
         if not em.ends_upright(tr):
             return False
-        t_d = p.at_s
-        r = em.restore_time(tr, t_d)
+        r = em.restore_time(tr, p.at_s)
         if r is None:
             return False
         if r == 0.0:
             return True  # never lost posture
-        s = em.resume_time(tr, t_d + r)
-        return s is not None and t_d + r + s <= p.at_s + p.duration_s + p.recover_s
+        s = em.resume_time(tr, p.at_s + r)
+        return s is not None and r + s <= p.duration_s + p.recover_s
