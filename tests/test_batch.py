@@ -73,6 +73,16 @@ CONFIGS = [
     # the other termination and heading settings
     ("trotting", {**SHORT, "termination_contact": "trunk", "trot_heading": "current"}),
     ("target-following", {**SHORT, "terminate_on_tilt": True, "filter_enabled": False}),
+    # domain randomisation (model edits, late actions, noise, pushes) and the motor envelope
+    (
+        "target-following",
+        {
+            **SHORT,
+            "randomize": {"enabled": True, "push_interval_s": [0.2, 0.6]},
+            "motor": {"model": "envelope"},
+        },
+    ),
+    ("fall-recovery", {**SHORT, "motor": {"model": "envelope", "update_ms": 5}}),
 ]
 
 

@@ -48,6 +48,38 @@ def bench_env_cmd(
     _save_bench(out, "env", rows)
 
 
+@bench_app.command("randomize")
+@user_errors
+def bench_randomize_cmd(
+    task: Annotated[str, typer.Option(help="task whose env is timed")] = "trotting",
+    n_envs: Annotated[int, typer.Option(min=1, help="environments in the batch")] = 8,
+    repeats: Annotated[int, typer.Option(min=1, help="interleaved repeats (median)")] = 5,
+    seconds: Annotated[float, typer.Option(min=0.1, help="seconds per measurement")] = 1.0,
+    episode_s: Annotated[
+        float, typer.Option(min=0.2, help="episode length (s): resets draw the randomisation")
+    ] = 10.0,
+    out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
+) -> None:
+    """Env steps/s with domain randomisation and the motor envelope on, against off."""
+    from melacli.bench.randomize import bench_randomize
+    from melacli.env.tasks import get_task
+
+    get_task(task)
+    with console.status("timing randomisation..."):
+        rows = bench_randomize(
+            task, n_envs=n_envs, repeats=repeats, seconds=seconds, episode_s=episode_s
+        )
+    cols = ["name", "n_envs", "steps_per_s", "ratio", "physics_us", "other_us", "other_ratio"]
+    console.print(
+        table(
+            f"bench randomize: {task}, {episode_s:g} s episodes, {repeats} repeats",
+            cols,
+            [[r[c] for c in cols] for r in rows],
+        )
+    )
+    _save_bench(out, "randomize", rows)
+
+
 @bench_app.command("learner")
 @user_errors
 def bench_learner_cmd(

@@ -175,6 +175,9 @@ class BatchStepper:
         self._yaw0 = np.zeros(n)
         self._bad0 = np.zeros(n, dtype=np.int64)
         self._goal = np.zeros((n, 2))
+        self._randomized = all(e.randomizer is not None for e in envs)
+        self._motors = [e.motor for e in envs]
+        self._plain_motor = all(mm.kind == "peak" for mm in self._motors)
         self.mj_step_s = np.zeros(n)
         """(n,) CPU seconds (of the stepping thread) spent inside ``mj_step`` per env so far:
         the raw physics cost of exactly the states this batch visited (``mela bench env``)."""
@@ -210,6 +213,8 @@ class BatchStepper:
         Butterworth filter (its state advanced and written back into each env's filter) and
         :func:`melacli.env.control.reference_rate`, as ``LocomotionEnv.step`` computes them."""
         a = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+        if self._randomized:
+            a = np.stack([e.randomizer.delay(ai) for e, ai in zip(self.envs, a)])
         ref = self._mid + a * self._half
         if self.envs[0]._filter_on:
             y = self._b0 * ref + self._b1 * self._fx - self._a1 * self._fy
@@ -232,8 +237,13 @@ class BatchStepper:
         for i in rows:
             m, d, v = self.models[i], self.datas[i], self._views[i]
             v.ctrl[ia] = ctrl[i]
+            if self._randomized:
+                self.envs[i].randomizer.push(d, float(self._t[i]))
             t0 = thread_time()
-            mujoco.mj_step(m, d, nstep=self.nstep)
+            if self._plain_motor:
+                mujoco.mj_step(m, d, nstep=self.nstep)
+            else:
+                self._motors[i].advance(d, self.nstep)
             self.mj_step_s[i] += thread_time() - t0
             mujoco.mj_getState(m, d, self._state[i], _STATE)
             self._force[i] = v.actuator_force
@@ -406,6 +416,8 @@ class BatchStepper:
         obs[:, ph + 1] = np.cos(ang)
         obs[:, gl] = c * gx + s * gy
         obs[:, gl + 1] = -s * gx + c * gy
+        if self._randomized:
+            obs += np.stack([e.randomizer.noise() for e in self.envs])
         return (obs * self._mask).astype(np.float32)
 
     def _reward_inputs(

@@ -83,6 +83,92 @@ class GaitConfig(StrictModel):
     knee: float = Field(1.6, description="nominal knee angle of the stance (rad)")
 
 
+MotorKind = Literal["peak", "envelope"]
+
+
+class MotorConfig(StrictModel):
+    """How much torque the joint motors give (:mod:`melacli.env.motor`)."""
+
+    model: MotorKind = Field(
+        "peak",
+        description="peak: table S2's peak torque at any speed (the paper); envelope: torque "
+        "falling with joint speed (rated 25/25/45 Nm at 13 rad/s, none left at 19 rad/s)",
+    )
+    update_ms: int = Field(
+        5, ge=1, le=40, description="envelope: physics steps (1 ms) between clamp updates"
+    )
+
+
+Range = tuple[float, float]
+
+
+def _check_range(v: Range, lo: float, hi: float, what: str) -> Range:
+    if not (lo <= v[0] <= v[1] <= hi):
+        raise ValueError(f"{what} range must satisfy {lo} <= low <= high <= {hi}; got {v}")
+    return v
+
+
+class RandomizeConfig(StrictModel):
+    """Domain randomisation (:mod:`melacli.env.randomize`): drawn per episode from the env's
+    seeded generator, pushes also within episodes. Off in the paper presets. Each range is
+    ``[low, high]`` of a uniform draw; a range with low == high fixes the value."""
+
+    enabled: bool = Field(False, description="randomise at all (the ranges below)")
+    floor_friction: Range = Field((0.3, 1.2), description="floor sliding friction (1.0 nominal)")
+    mass_scale: Range = Field((0.75, 1.3), description="every robot body's mass and inertia x")
+    com_shift_m: Range = Field(
+        (0.0, 0.03), description="trunk centre of mass moved this far (m), random direction"
+    )
+    motor_strength: Range = Field((0.85, 1.1), description="every torque limit x")
+    kp_scale: Range = Field((0.85, 1.15), description="PD stiffness x (700 Nm/rad nominal)")
+    kd_scale: Range = Field((0.7, 1.3), description="PD damping x (10 Nms/rad nominal)")
+    obs_noise: float = Field(
+        1.0,
+        ge=0,
+        le=10,
+        description="observation noise x the per-field std (joint_pos 0.01 rad, gravity 0.02, "
+        "ang_vel 0.1 rad/s, lin_vel 0.05 m/s, goal 0.02 m); 0 for none",
+    )
+    latency_prob: float = Field(
+        0.5, ge=0, le=1, description="share of episodes whose actions act one policy step late"
+    )
+    push_force_n: Range = Field((0.0, 250.0), description="push force on the trunk (N)")
+    push_duration_s: Range = Field((0.08, 0.2), description="push duration (s)")
+    push_interval_s: Range = Field(
+        (2.0, 5.0), description="time from one push to the next (s; the first after one draw)"
+    )
+
+    @field_validator("floor_friction")
+    @classmethod
+    def _friction(cls, v: Range) -> Range:
+        return _check_range(v, 0.01, 3.0, "floor_friction")
+
+    @field_validator("mass_scale", "motor_strength", "kp_scale", "kd_scale")
+    @classmethod
+    def _scale(cls, v: Range) -> Range:
+        return _check_range(v, 0.1, 3.0, "scale")
+
+    @field_validator("com_shift_m")
+    @classmethod
+    def _com(cls, v: Range) -> Range:
+        return _check_range(v, 0.0, 0.2, "com_shift_m")
+
+    @field_validator("push_force_n")
+    @classmethod
+    def _force(cls, v: Range) -> Range:
+        return _check_range(v, 0.0, 2000.0, "push_force_n")
+
+    @field_validator("push_duration_s")
+    @classmethod
+    def _duration(cls, v: Range) -> Range:
+        return _check_range(v, 0.0, 2.0, "push_duration_s")
+
+    @field_validator("push_interval_s")
+    @classmethod
+    def _interval(cls, v: Range) -> Range:
+        return _check_range(v, 0.1, 600.0, "push_interval_s")
+
+
 class EnvConfig(StrictModel):
     """One locomotion environment."""
 
@@ -116,6 +202,8 @@ class EnvConfig(StrictModel):
     terminate_on_tilt: bool = Field(True, description="end when the body tilts past max_tilt_deg")
     max_tilt_deg: float = Field(90.0, gt=0, le=180, description="tilt threshold (deg)")
     action: ActionConfig = Field(default_factory=ActionConfig)
+    motor: MotorConfig = Field(default_factory=MotorConfig)
+    randomize: RandomizeConfig = Field(default_factory=RandomizeConfig)
     gait: GaitConfig = Field(default_factory=GaitConfig)
     reward: RewardWeights = Field(default_factory=RewardWeights)
 

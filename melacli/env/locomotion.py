@@ -20,7 +20,9 @@ from melacli.env import rewards as R
 from melacli.env.config import EnvConfig
 from melacli.env.control import ActionFilter, ActionMap, reference_rate
 from melacli.env.gait import ReferenceGait
+from melacli.env.motor import MotorModel
 from melacli.env.physics import Physics, quat_to_mat, rot_z, yaw_of
+from melacli.env.randomize import Randomizer
 from melacli.env.tasks import default_env_config_dict, get_task
 
 
@@ -90,6 +92,19 @@ class LocomotionEnv(gym.Env):
             slice(0, n_act) if np.array_equal(self._acts, np.arange(n_act)) else self._acts
         )
         self.set_action_map(ActionMap.from_config(self.cfg.action))
+        idx = self.physics.idx
+        self.motor = MotorModel(self.model, self._acts, idx.qvel_joints, self.cfg.motor)
+        """How much torque the servo may give (``env.motor``): :mod:`melacli.env.motor`."""
+        self.randomizer = (
+            Randomizer(
+                self.model, self._acts, idx.trunk, self.motor, self.cfg.randomize, self.period
+            )
+            if self.cfg.randomize.enabled
+            else None
+        )
+        """Domain randomisation (``env.randomize``), None when off: :mod:`melacli.env.randomize`."""
+        self.randomization = np.zeros(0)
+        """This episode's randomisation draws (``melacli.env.randomize.DRAW_NAMES``)."""
         self._rate_limit = float(self.cfg.speed_limit)
         self._filter_on = bool(self.cfg.filter_enabled)
         self._tilt_limit = float(np.deg2rad(self.cfg.max_tilt_deg))
@@ -126,6 +141,8 @@ class LocomotionEnv(gym.Env):
         rng = self.np_random
         m, d = self.model, self.physics.data
         mujoco.mj_resetData(m, d)
+        if self.randomizer is not None:
+            self.randomization = self.randomizer.reset(rng)
         init = self.spec_task.init
         mode = opts.get("pose")
         if mode is None:
@@ -170,7 +187,10 @@ class LocomotionEnv(gym.Env):
         self.t = 0.0
         self.steps = 0
         self._bad_qacc = self.physics.instability_count()
-        return self._observation(), {"pose": mode, "goal": self.goal.copy()}
+        info = {"pose": mode, "goal": self.goal.copy()}
+        if self.randomizer is not None:
+            info["randomization"] = self.randomization.copy()
+        return self._observation(), info
 
     @property
     def phase(self) -> float:
@@ -179,12 +199,17 @@ class LocomotionEnv(gym.Env):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        rz = self.randomizer
+        if rz is not None:
+            a = rz.delay(a)
         ref = self._ref_mid + a * self._ref_half  # = self.action_map.to_reference(a)
         target = self.filter(ref) if self._filter_on else ref
         d = self.physics.data
         ia = self._act_index
         d.ctrl[ia] = reference_rate(target, d.act[ia], self.period, self._rate_limit)
-        mujoco.mj_step(self.model, d, nstep=self.n_substeps)
+        if rz is not None:
+            rz.push(d, self.t)
+        self.motor.advance(d, self.n_substeps)
         self.t += self.period
         self.steps += 1
         truncated = self.steps >= self.max_steps
@@ -229,6 +254,8 @@ class LocomotionEnv(gym.Env):
         obs[lv], obs[lv + 1], obs[lv + 2] = c * vx + s * vy, -s * vx + c * vy, vz
         obs[ph], obs[ph + 1] = math.sin(ang), math.cos(ang)
         obs[gl], obs[gl + 1] = c * gx + s * gy, -s * gx + c * gy
+        if self.randomizer is not None:
+            obs += self.randomizer.noise()
         return (obs * self.mask).astype(np.float32)
 
     def desired_velocity(self) -> np.ndarray:
@@ -303,6 +330,7 @@ class LocomotionEnv(gym.Env):
             "goal": self.goal.copy(),
             "init_pose": self.init_pose,
             "rng": self.np_random.bit_generator.state,
+            "randomize": None if self.randomizer is None else self.randomizer.get_state(),
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -319,6 +347,8 @@ class LocomotionEnv(gym.Env):
         self.goal = np.array(state["goal"])
         self.init_pose = str(state["init_pose"])
         self.np_random.bit_generator.state = state["rng"]
+        if self.randomizer is not None and state.get("randomize") is not None:
+            self.randomizer.set_state(state["randomize"])
         self._bad_qacc = self.physics.instability_count()
 
     # --- rendering ----------------------------------------------------------------------------

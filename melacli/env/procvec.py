@@ -96,8 +96,9 @@ def _block_views(buf: Any, n: int, n_terms: int) -> dict[str, np.ndarray]:
 
 
 def _write_step(views: dict[str, np.ndarray], out: tuple, names: list[str]) -> list[tuple]:
-    """Put one ``VectorEnv.step`` answer into the shared views; returns the (row, pose) pairs
-    of the rows that reset (the only part that travels through the pipe)."""
+    """Put one ``VectorEnv.step`` answer into the shared views; returns the (row, pose,
+    randomisation draws) triples of the rows that reset (the only part that travels through
+    the pipe)."""
     obs, reward, terminated, truncated, info = out
     views["obs"][:] = obs
     views["reward"][:] = reward
@@ -110,7 +111,8 @@ def _write_step(views: dict[str, np.ndarray], out: tuple, names: list[str]) -> l
     terms = views["reward_terms"]
     for j, name in enumerate(names):
         terms[j] = info["reward_terms"][name]
-    return [(i, p) for i, p in enumerate(info["reset_pose"]) if p]
+    draws = info.get("randomization") or [None] * len(info["reset_pose"])
+    return [(i, p, draws[i]) for i, p in enumerate(info["reset_pose"]) if p]
 
 
 def _worker(
@@ -373,9 +375,11 @@ class ProcVectorEnv(BatchEnv):
 
         terms = cat("reward_terms", axis=1)  # (n_terms, n)
         reset_pose = [""] * self.num_envs
+        draws: list[list[float] | None] = [None] * self.num_envs
         for start, rows in zip(self._starts, resets):
-            for i, pose in rows:
+            for i, pose, drawn in rows:
                 reset_pose[start + i] = pose
+                draws[start + i] = drawn
         infos = {
             "final_obs": cat("final_obs"),
             "done": cat("done"),
@@ -387,6 +391,7 @@ class ProcVectorEnv(BatchEnv):
             "body_contact": cat("body_contact"),
             "time": cat("time"),
             "reset_pose": reset_pose,
+            "randomization": draws,
             "goal": cat("goal"),
         }
         return cat("obs"), cat("reward"), cat("terminated"), cat("truncated"), infos

@@ -34,6 +34,7 @@ ACTION_BOUNDS_BY_KIND = {
 STANCE_BY_KIND = {"HipX": 0.0, "HipY": -0.8, "Knee": 1.6}
 # Peak torques (Nm) and peak speeds (rad/s) of table S2.
 PEAK_TORQUE = {"HipX": 75.0, "HipY": 75.0, "Knee": 110.0}
+RATED_TORQUE = {"HipX": 25.0, "HipY": 25.0, "Knee": 45.0}  # continuous (table S2)
 RATED_SPEED = {"HipX": 13.0, "HipY": 13.0, "Knee": 13.0}
 PEAK_SPEED = {"HipX": 19.0, "HipY": 19.0, "Knee": 19.0}
 KP = 700.0  # Nm/rad, table S6
@@ -60,6 +61,10 @@ TORQUE_LIMIT = _per_joint(PEAK_TORQUE)
 """(12,) peak torque per joint (Nm)."""
 SPEED_LIMIT = _per_joint(RATED_SPEED)
 """(12,) reference speed limit per joint (rad/s)."""
+RATED_TORQUE_PER_JOINT = _per_joint(RATED_TORQUE)
+"""(12,) rated (continuous) torque per joint (Nm), table S2."""
+PEAK_SPEED_PER_JOINT = _per_joint(PEAK_SPEED)
+"""(12,) peak joint speed (rad/s), table S2: the no-load speed of ``melacli.env.motor``."""
 
 
 def action_to_reference(action: np.ndarray) -> np.ndarray:

@@ -43,6 +43,12 @@ EnvPath = Literal["batch", "reference"]
 ENV_PATHS: tuple[str, ...] = ("batch", "reference")
 
 
+def _draws(reset_info: dict[str, Any]) -> list[float] | None:
+    """The randomisation draws of a reset (``melacli.env.randomize.DRAW_NAMES``), if any."""
+    d = reset_info.get("randomization")
+    return None if d is None else [float(x) for x in d]
+
+
 class BatchEnv:
     """What :class:`VectorEnv` and :class:`melacli.env.procvec.ProcVectorEnv` share: the
     argument checks of ``step``/``get_state``/``set_state`` and the context-manager protocol."""
@@ -112,6 +118,8 @@ class VectorEnv(BatchEnv):
         if n_envs < 1:
             raise MelaError(f"n_envs: {n_envs} must be at least 1")
         cfg = make_config(task, config)
+        # randomisation and the torque-speed envelope edit each env's model
+        share_model = share_model and not cfg.randomize.enabled and cfg.motor.model == "peak"
         model = load_model() if share_model else None
         envs = [
             LocomotionEnv(task, cfg, model=model if share_model else load_model())
@@ -195,6 +203,7 @@ class VectorEnv(BatchEnv):
         self._seeded = True
         poses: list[str] = [""] * self.num_envs
         goals = np.zeros((self.num_envs, 2))
+        draws: list[list[float] | None] = [None] * self.num_envs
 
         def work(chunk: np.ndarray) -> None:
             for i in chunk:
@@ -203,13 +212,14 @@ class VectorEnv(BatchEnv):
                 self._obs[i] = obs
                 poses[i] = info["pose"]
                 goals[i] = info["goal"]
+                draws[i] = _draws(info)
 
         self._run(work)
         if self._batch is not None:
             self._batch.sync(range(self.num_envs))
         self._ep_return[:] = 0.0
         self._ep_length[:] = 0
-        return self._obs.copy(), {"pose": poses, "goal": goals}
+        return self._obs.copy(), {"pose": poses, "goal": goals, "randomization": draws}
 
     def step(
         self, actions: np.ndarray
@@ -254,6 +264,7 @@ class VectorEnv(BatchEnv):
         obs = self._obs
         obs[:] = res.obs
         reset_pose = [""] * self.num_envs
+        draws: list[list[float] | None] = [None] * self.num_envs
         goals = batch.goals()
         if done.any():
             rows = np.flatnonzero(done)
@@ -261,6 +272,7 @@ class VectorEnv(BatchEnv):
                 env = self.envs[i]
                 obs[i], rinfo = env.reset()
                 reset_pose[i] = rinfo["pose"]
+                draws[i] = _draws(rinfo)
                 goals[i] = env.goal
             self._ep_return[rows] = 0.0
             self._ep_length[rows] = 0
@@ -276,6 +288,7 @@ class VectorEnv(BatchEnv):
             "body_contact": res.body_contact,
             "time": res.time,
             "reset_pose": reset_pose,
+            "randomization": draws,
             "goal": goals,
         }
         return obs.copy(), res.reward, res.terminated, res.truncated, infos
@@ -298,6 +311,7 @@ class VectorEnv(BatchEnv):
         ep_return = np.zeros(n)
         ep_length = np.zeros(n, dtype=np.int64)
         reset_pose = [""] * n
+        draws: list[list[float] | None] = [None] * n
         goals = np.zeros((n, 2))
 
         def work(chunk: np.ndarray) -> None:
@@ -322,6 +336,7 @@ class VectorEnv(BatchEnv):
                 if te or tr:
                     o, rinfo = env.reset()
                     reset_pose[i] = rinfo["pose"]
+                    draws[i] = _draws(rinfo)
                     self._ep_return[i] = 0.0
                     self._ep_length[i] = 0
                 obs[i] = o
@@ -339,6 +354,7 @@ class VectorEnv(BatchEnv):
             "body_contact": body,
             "time": time_s,
             "reset_pose": reset_pose,
+            "randomization": draws,
             "goal": goals,
         }
         return obs.copy(), reward, terminated, truncated, infos

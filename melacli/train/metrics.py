@@ -18,11 +18,18 @@ class MetricsWriter:
     """
 
     def __init__(
-        self, run_dir: Path, columns: list[str], resume: bool = False, upto: int | None = None
+        self,
+        run_dir: Path,
+        columns: list[str],
+        resume: bool = False,
+        upto: int | None = None,
+        name: str = "metrics.csv",
+        tensorboard: bool = True,
     ) -> None:
         """``resume``: keep the rows there; ``upto``: only those up to this many samples (the
-        checkpoint's), so rows logged after it, before a kill, are not doubled on resume."""
-        self.path = Path(run_dir) / "metrics.csv"
+        checkpoint's), so rows logged after it, before a kill, are not doubled on resume.
+        ``name``: the file in ``run_dir``; ``tensorboard``: also log to ``run_dir/tb``."""
+        self.path = Path(run_dir) / name
         self.columns = columns
         try:
             if not resume or not self.path.exists():
@@ -32,6 +39,8 @@ class MetricsWriter:
         except OSError as e:
             raise write_failed(self.path, e) from None
         self._tb = None
+        if not tensorboard:
+            return
         try:  # optional
             from torch.utils.tensorboard import SummaryWriter
 

@@ -38,6 +38,7 @@ from melacli.checkpoint import (
 from melacli.env.control import ActionMap
 from melacli.env.locomotion import LocomotionEnv
 from melacli.env.procvec import ProcVectorEnv
+from melacli.env.randomize import DRAW_NAMES
 from melacli.env.vector import VectorEnv
 from melacli.errors import MelaError
 from melacli.eval.episodes import eval_options, run_episode
@@ -141,6 +142,13 @@ def evaluate(
         "eval/length": float(np.mean([r.length for r in results])),
         "eval/stand_time": float(np.mean(stand)) if stand else float("nan"),
     }
+
+
+def _log_draws(log: MetricsWriter, samples: int, info: dict[str, Any]) -> None:
+    """Append the randomisation draws of the envs that reset (``info["randomization"]``)."""
+    for i, drawn in enumerate(info.get("randomization") or ()):
+        if drawn is not None:
+            log.write({"samples": samples, "env": i, **dict(zip(DRAW_NAMES, drawn))})
 
 
 def peak_rss_mb() -> float:
@@ -459,12 +467,26 @@ class Trainer:
             upto=None if resume is None else int(resume["samples"]),
         )
         self._writer = writer
+        draw_log = (
+            MetricsWriter(
+                self.run_dir,
+                ["samples", "env", *DRAW_NAMES],
+                resume=resume is not None,
+                upto=None if resume is None else int(resume["samples"]),
+                name="randomization.csv",
+                tensorboard=False,
+            )
+            if cfg.env.randomize.enabled
+            else None
+        )
         job: UpdateJob | None = None
         if resume is not None:
             obs = self.load_state_dict(resume)
             job = self._resume_job  # a job done before the interrupt, its weights not yet acted on
         else:
-            obs, _ = self.venv.reset()
+            obs, info0 = self.venv.reset()
+            if draw_log is not None:
+                _log_draws(draw_log, 0, info0)
         n = t.n_envs
         acc: dict[str, list[float]] = {}
         ep_returns: list[float] = []
@@ -494,6 +516,8 @@ class Trainer:
                 self.replay.add_batch(obs, actions, reward, info["final_obs"], term)
                 obs = next_obs
                 self.samples += n
+                if draw_log is not None:
+                    _log_draws(draw_log, self.samples, info)
                 ready = self.samples >= cfg.sac.warmup and len(self.replay) >= cfg.sac.batch_size
                 self.pending = self.sac.num_updates_for(n) if ready else 0
                 last = self.samples >= t.total_samples

@@ -35,6 +35,7 @@ from pydantic import Field, ValidationError, field_validator
 
 from melacli.config import StrictModel, apply_overrides
 from melacli.env import robot
+from melacli.env.config import MotorKind
 from melacli.env.poses import POSES
 from melacli.errors import MelaError
 from melacli.eval import metrics as em
@@ -54,6 +55,9 @@ class ScenarioParams(StrictModel):
 
     episode_s: float = Field(10.0, gt=0, le=120, description="episode length (s)")
     pose: str = Field("gait", description="initial pose: gait or a fall pose of fig. S26")
+    motor: MotorKind = Field(
+        "peak", description="motor model: peak (the paper) or envelope (torque falls with speed)"
+    )
 
     @field_validator("pose")
     @classmethod
@@ -150,6 +154,7 @@ class Scenario:
             "episode_s": p.episode_s,
             "terminate_on_body_contact": False,
             "terminate_on_tilt": False,
+            "motor": {"model": p.motor},
         }
 
     def build_model(self, p: ScenarioParams, rng: np.random.Generator) -> mujoco.MjModel:
