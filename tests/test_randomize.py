@@ -153,3 +153,14 @@ def test_training_logs_every_episode_draw(tmp_path: Path) -> None:
     assert rows and list(rows[0]) == ["samples", "env", *DRAW_NAMES]
     assert {r["env"] for r in rows if r["samples"] == "0"} == {"0", "1"}  # the first resets
     assert len(rows) > 2  # 1 s episodes: autoresets within 200 samples
+
+
+def test_paper_presets_leave_randomisation_off_and_the_robust_preset_turns_it_on() -> None:
+    from melacli.train.runconfig import load_run_config
+
+    for stage, preset in [("cotrain", "paper"), ("cotrain", "quick"), ("trotting", "paper")]:
+        cfg = load_run_config(stage, preset)
+        assert not cfg.env.randomize.enabled and cfg.env.motor.model == "peak", preset
+    robust = load_run_config("cotrain", "robust")
+    assert robust.env.randomize.enabled and robust.env.motor.model == "envelope"
+    assert robust.init == "mela"  # a continuation of the shipped MELA policy

@@ -31,7 +31,7 @@ from melacli.env import layout, robot
 from melacli.env.control import ActionMap
 from melacli.errors import MelaError
 from melacli.nets import build_actor
-from melacli.train.stages import cotrain, cotrain_actor, resume
+from melacli.train.stages import continued_actor, cotrain, cotrain_actor, resume
 from melacli.train.trainer import SAC_METRICS
 
 LOSS_COLUMNS = list(SAC_METRICS)
@@ -433,6 +433,37 @@ def test_tiny_cotrain_run_logs_the_gate(tmp_path: Path) -> None:
     actor, blob = load_policy(tmp_path / "co", expect_arch="mela")
     assert blob["meta"]["kind"] == "cotrain"
     assert actor.spec["n_experts"] == 4
+
+
+def test_cotrain_init_continues_a_gated_policy_and_checks_its_shape(tmp_path: Path) -> None:
+    """``init`` (``--init``) starts stage 2 from a trained gated policy as it is: the same
+    weights before any update, the new config's exploration bounds, and the source recorded."""
+    fall = shared_run("fall-recovery")
+    trot = shared_run("trotting", SHORT)
+    cfg = tiny_cfg("cotrain", "experts=4", 'architecture="mela"', SHORT)
+    first = tmp_path / "co"
+    cotrain(cfg, fall, trot, tmp_path, first)
+    src, _ = load_policy(first)
+    more = tiny_cfg(
+        "cotrain",
+        "experts=4",
+        'architecture="mela"',
+        SHORT,
+        "sac.log_std_min=-4.5",
+        f'init="{first}"',
+    )
+    actor, meta = continued_actor(more, first)
+    assert_same_state(actor.state_dict(), src.state_dict())
+    assert actor.spec["log_std_min"] == -4.5
+    assert meta["init"]["continued_from"] == str((first / "policy.pt").resolve())
+    res = cotrain(more, fall, trot, tmp_path, tmp_path / "co2")  # init from the config
+    assert res.samples == 200
+    saved = json.loads((tmp_path / "co2" / "meta.json").read_text())
+    assert saved["init"]["gate"] == "continued"
+    with pytest.raises(MelaError, match="--init: .* n_experts 4 .* 8"):
+        continued_actor(tiny_cfg("cotrain", "experts=8", SHORT), first)
+    with pytest.raises(MelaError, match="--init: .* arch 'mela' .* 'moe'"):
+        continued_actor(tiny_cfg("cotrain", "experts=4", 'architecture="moe"', SHORT), first)
 
 
 @pytest.mark.parametrize("arch", ["mela", "moe"])

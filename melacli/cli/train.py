@@ -102,6 +102,13 @@ def cotrain(
     runs: RunsOpt = Path("runs"),
     out: OutOpt = None,
     resume: Annotated[Path | None, typer.Option(help="continue this run folder exactly")] = None,
+    init: Annotated[
+        Path | None,
+        typer.Option(
+            help="continue this gated policy (run, file or shipped name, e.g. mela) under the "
+            "new config instead of starting from the stage-1 experts"
+        ),
+    ] = None,
     device: DeviceOpt = None,
 ) -> None:
     """Stage 2: co-train N experts (half from each stage-1 expert) with the gating network."""
@@ -120,7 +127,9 @@ def cotrain(
             if experts is not None:
                 extra.append(f"experts={experts}")
             cfg = load_run_config("cotrain", preset, extra)
-            res = runner.cotrain(cfg, fall_recovery, trotting, runs, out, device, update)  # type: ignore[arg-type]
+            res = runner.cotrain(  # type: ignore[arg-type]
+                cfg, fall_recovery, trotting, runs, out, device, update, init=init
+            )
     finally:
         close()
     _finish(res, "cotrain")

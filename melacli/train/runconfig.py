@@ -82,6 +82,11 @@ class CotrainConfig(StrictModel):
     architecture: Literal["mela", "moe"] = Field("mela", description="blend parameters or outputs")
     experts: int = Field(8, ge=2, le=64, description="number of experts N (even: half from each)")
     gate_init: GateInitConfig = Field(default_factory=GateInitConfig)
+    init: str | None = Field(
+        None,
+        description="continue this gated policy (run folder, policy file or shipped name such "
+        "as mela) instead of building one from the stage-1 experts; --init overrides it",
+    )
 
 
 def stage_task(stage: str) -> str:

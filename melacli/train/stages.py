@@ -10,7 +10,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-from melacli.checkpoint import RunLock, load_checkpoint, load_policy, new_run_dir, read_json
+from melacli.checkpoint import (
+    RunLock,
+    load_checkpoint,
+    load_policy,
+    new_run_dir,
+    read_json,
+    resolve_policy_file,
+)
 from melacli.env.config import upgrade_env_dict
 from melacli.errors import MelaError
 from melacli.nets import build_actor
@@ -189,6 +196,53 @@ def cotrain_actor(
     return actor, meta
 
 
+def continued_actor(cfg: CotrainConfig, init: Path) -> tuple[Any, dict[str, Any]]:
+    """The stage-2 actor continued from the gated policy ``init`` (a run folder, a policy file
+    or a shipped name such as ``mela``): its experts and gate as they are (no gate fit), the
+    exploration bounds of ``cfg.sac``. Its architecture, expert count, layer sizes and action
+    mapping must be this config's."""
+    try:
+        src, blob = load_policy(init)
+    except MelaError as e:
+        raise MelaError(f"--init: {e}") from None
+    spec = dict(blob["actor_spec"])
+    s = cfg.sac
+    want = {
+        "arch": cfg.architecture,
+        "n_experts": cfg.experts,
+        "expert_hidden": list(s.actor_hidden),
+        "gate_hidden": list(s.gate_hidden),
+    }
+    for key, value in want.items():
+        if spec.get(key) != value:
+            raise MelaError(
+                f"--init: {init} has {key} {spec.get(key)!r} but this co-training uses "
+                f"{value!r}; continue a policy of the same shape"
+            )
+    check_action_map("init", init, blob, cfg)
+    actor = build_actor(
+        cfg.architecture,
+        n_experts=cfg.experts,
+        expert_hidden=s.actor_hidden,
+        gate_hidden=s.gate_hidden,
+        log_std_min=s.log_std_min,
+        log_std_max=s.log_std_max,
+        seed=cfg.train.seed,
+    )
+    actor.load_state_dict(src.state_dict())
+    meta = {
+        "init": {
+            "continued_from": str(resolve_policy_file(init).resolve()),
+            "continued_from_meta": {
+                k: (blob.get("meta") or {}).get(k)
+                for k in ("stage", "mela_version", "created", "init")
+            },
+            "gate": "continued",
+        }
+    }
+    return actor, meta
+
+
 @owns_run_folder
 def cotrain(
     cfg: CotrainConfig,
@@ -198,9 +252,15 @@ def cotrain(
     out: Path | None = None,
     device: str | None = None,
     report: Reporter | None = None,
+    init: Path | None = None,
 ) -> TrainResult:
-    """Stage 2 on target following in a new run folder."""
-    actor, meta = cotrain_actor(cfg, fall_recovery, trotting)
+    """Stage 2 on target following in a new run folder: from the stage-1 experts, or
+    continuing the gated policy ``init``."""
+    init = init if init is not None else (Path(cfg.init) if cfg.init else None)
+    if init is not None:
+        actor, meta = continued_actor(cfg, init)
+    else:
+        actor, meta = cotrain_actor(cfg, fall_recovery, trotting)
     run_dir = _make_dir(out, runs_root, f"cotrain-{cfg.architecture}")
     trainer = Trainer(cfg, actor, run_dir, "cotrain", "cotrain", device=device, extra_meta=meta)
     return trainer.run(report=report)
