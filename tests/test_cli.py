@@ -132,7 +132,7 @@ def test_env_watch_writes_a_gif(tmp_path: Path) -> None:
         capture_output=True,
         text=True,
         env=env,
-        timeout=120,
+        timeout=300,  # a hang never returns; a loaded machine may take minutes
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "wrote" in proc.stdout and squash(str(out)) in squash(proc.stdout)

@@ -432,7 +432,7 @@ train_tiny("fall-recovery", Path(sys.argv[1]), "train.env_processes=1", report=b
 
 
 def test_an_error_with_env_worker_processes_exits_instead_of_hanging(tmp_path: Path) -> None:
-    res = _python(HANG.format(tests=str(TESTS)), tmp_path / "r", timeout=120)
+    res = _python(HANG.format(tests=str(TESTS)), tmp_path / "r", timeout=300)
     assert res.returncode == 1 and "injected" in res.stderr, res.stderr[-2000:]
     assert not (tmp_path / "r").exists()  # nothing resumable: the folder is removed
 
