@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationInfo, field_validator
 
 from melacli.config import StrictModel
 
@@ -108,6 +108,20 @@ def _check_range(v: Range, lo: float, hi: float, what: str) -> Range:
     return v
 
 
+_RANGE_BOUNDS: dict[str, tuple[float, float]] = {
+    "floor_friction": (0.01, 3.0),
+    "mass_scale": (0.1, 3.0),
+    "motor_strength": (0.1, 3.0),
+    "kp_scale": (0.1, 3.0),
+    "kd_scale": (0.1, 3.0),
+    "com_shift_m": (0.0, 0.2),
+    "push_force_n": (0.0, 2000.0),
+    "push_duration_s": (0.0, 2.0),
+    "push_interval_s": (0.1, 600.0),
+}
+"""The bounds each ``RandomizeConfig`` range must lie within."""
+
+
 class RandomizeConfig(StrictModel):
     """Domain randomisation (:mod:`melacli.env.randomize`): drawn per episode from the env's
     seeded generator, pushes also within episodes. Off in the paper presets. Each range is
@@ -138,35 +152,11 @@ class RandomizeConfig(StrictModel):
         (2.0, 5.0), description="time from one push to the next (s; the first after one draw)"
     )
 
-    @field_validator("floor_friction")
+    @field_validator(*_RANGE_BOUNDS)
     @classmethod
-    def _friction(cls, v: Range) -> Range:
-        return _check_range(v, 0.01, 3.0, "floor_friction")
-
-    @field_validator("mass_scale", "motor_strength", "kp_scale", "kd_scale")
-    @classmethod
-    def _scale(cls, v: Range) -> Range:
-        return _check_range(v, 0.1, 3.0, "scale")
-
-    @field_validator("com_shift_m")
-    @classmethod
-    def _com(cls, v: Range) -> Range:
-        return _check_range(v, 0.0, 0.2, "com_shift_m")
-
-    @field_validator("push_force_n")
-    @classmethod
-    def _force(cls, v: Range) -> Range:
-        return _check_range(v, 0.0, 2000.0, "push_force_n")
-
-    @field_validator("push_duration_s")
-    @classmethod
-    def _duration(cls, v: Range) -> Range:
-        return _check_range(v, 0.0, 2.0, "push_duration_s")
-
-    @field_validator("push_interval_s")
-    @classmethod
-    def _interval(cls, v: Range) -> Range:
-        return _check_range(v, 0.1, 600.0, "push_interval_s")
+    def _in_bounds(cls, v: Range, info: ValidationInfo) -> Range:
+        lo, hi = _RANGE_BOUNDS[str(info.field_name)]
+        return _check_range(v, lo, hi, str(info.field_name))
 
 
 class EnvConfig(StrictModel):

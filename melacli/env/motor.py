@@ -71,11 +71,6 @@ class MotorModel:
         self._range = model.actuator_forcerange  # a view: writes reach the model
         self.set_strength(self.strength)
 
-    @property
-    def edits_model(self) -> bool:
-        """True if stepping rewrites the model (then the env must not share it)."""
-        return self.kind == "envelope"
-
     def set_strength(self, strength: np.ndarray | float) -> None:
         """Scale every torque limit by ``strength`` ((12,) or a scalar) from now on."""
         self.strength = np.broadcast_to(np.asarray(strength, np.float64), self.peak.shape).copy()

@@ -130,6 +130,20 @@ def check_action_map(name: str, path: Path, blob: dict[str, Any], cfg: CotrainCo
         )
 
 
+def _new_actor(cfg: CotrainConfig) -> Any:
+    """A fresh stage-2 actor of ``cfg``'s architecture, sizes and exploration bounds (seeded)."""
+    s = cfg.sac
+    return build_actor(
+        cfg.architecture,
+        n_experts=cfg.experts,
+        expert_hidden=s.actor_hidden,
+        gate_hidden=s.gate_hidden,
+        log_std_min=s.log_std_min,
+        log_std_max=s.log_std_max,
+        seed=cfg.train.seed,
+    )
+
+
 def cotrain_actor(
     cfg: CotrainConfig, fall_recovery: Path, trotting: Path
 ) -> tuple[Any, dict[str, Any]]:
@@ -157,15 +171,7 @@ def cotrain_actor(
         raise MelaError(
             f"sac.actor_hidden: {list(s.actor_hidden)} differs from the stage-1 experts' {exp}"
         )
-    actor = build_actor(
-        cfg.architecture,
-        n_experts=cfg.experts,
-        expert_hidden=s.actor_hidden,
-        gate_hidden=s.gate_hidden,
-        log_std_min=s.log_std_min,
-        log_std_max=s.log_std_max,
-        seed=cfg.train.seed,
-    )
+    actor = _new_actor(cfg)
     half = cfg.experts // 2
     for n in range(cfg.experts):
         src = sources["fall-recovery" if n < half else "trotting"][0]
@@ -220,15 +226,7 @@ def continued_actor(cfg: CotrainConfig, init: Path) -> tuple[Any, dict[str, Any]
                 f"{value!r}; continue a policy of the same shape"
             )
     check_action_map("init", init, blob, cfg)
-    actor = build_actor(
-        cfg.architecture,
-        n_experts=cfg.experts,
-        expert_hidden=s.actor_hidden,
-        gate_hidden=s.gate_hidden,
-        log_std_min=s.log_std_min,
-        log_std_max=s.log_std_max,
-        seed=cfg.train.seed,
-    )
+    actor = _new_actor(cfg)
     actor.load_state_dict(src.state_dict())
     meta = {
         "init": {
