@@ -213,6 +213,7 @@ def describe_interface(env_cfg: dict[str, Any]) -> dict[str, Any]:
             "names": layout.field_names(),
             "expert_input": [layout.EXPERT_SLICE.start, layout.EXPERT_SLICE.stop],
             "gate_input": layout.GATE_INDEX.tolist(),
+            "lin_vel_frame": env_cfg.get("lin_vel_frame", "heading"),
         },
         "action": {
             "dim": layout.ACT_DIM,
@@ -262,6 +263,16 @@ def policy_action_map(blob: dict[str, Any]) -> Any:
         )
     env = upgrade_env_dict(dict((blob.get("config") or {}).get("env") or {}))
     return ActionMap.from_config(env["action"])
+
+
+def policy_lin_vel_frame(blob: dict[str, Any]) -> str:
+    """The frame a policy observed its base velocity in (``env.lin_vel_frame``): its meta's
+    observation record, else its config (files from before the key: the heading frame)."""
+    obs = (blob.get("meta") or {}).get("observation") or {}
+    if "lin_vel_frame" in obs:
+        return str(obs["lin_vel_frame"])
+    env = (blob.get("config") or {}).get("env") or {}
+    return str(env.get("lin_vel_frame", "heading"))
 
 
 def save_policy(path: Path, actor: torch.nn.Module, meta: dict[str, Any], config: dict) -> None:

@@ -156,3 +156,21 @@ def test_an_unreachable_target_entropy_is_refused() -> None:
         SACConfig(log_std_min=-3.9, log_std_max=-2.8)
     SACConfig(log_std_min=-3.9, log_std_max=-2.8, target_entropy=-24.0)
     SACConfig()  # the paper's bounds (sigma 0.2-0.5) reach -12
+
+
+def test_cotrain_refuses_experts_that_observed_another_velocity_frame(tmp_path) -> None:
+    """Blending parameters of experts that read lin_vel in another frame than the co-training
+    env would feed them the wrong numbers: a one-line error naming the key and the fix; an
+    expert that never observed the velocity (fall recovery) is accepted."""
+    from melacli.errors import MelaError
+    from melacli.train.runconfig import load_run_config
+    from melacli.train.stages import check_action_map
+
+    cfg = load_run_config("cotrain", "quick", ["env.lin_vel_frame=command"])
+    trot = {"meta": {"task": "trotting"}, "config": {"env": {"task": "trotting"}}}
+    with pytest.raises(MelaError, match=r"env\.lin_vel_frame: .*'heading' frame.*command"):
+        check_action_map("trotting", tmp_path / "t.pt", trot, cfg)
+    trot["meta"]["observation"] = {"lin_vel_frame": "command"}
+    check_action_map("trotting", tmp_path / "t.pt", trot, cfg)  # the same frame: fine
+    fall = {"meta": {"task": "fall-recovery"}, "config": {"env": {"task": "fall-recovery"}}}
+    check_action_map("fall-recovery", tmp_path / "f.pt", fall, cfg)

@@ -83,6 +83,9 @@ CONFIGS = [
         },
     ),
     ("fall-recovery", {**SHORT, "motor": {"model": "envelope", "update_ms": 5}}),
+    # the base velocity observed in the frame of the desired velocity
+    ("trotting", {**SHORT, "lin_vel_frame": "command"}),
+    ("target-following", {**SHORT, "lin_vel_frame": "command"}),
 ]
 
 

@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 
 from melacli.eval.gait import (
+    cadence,
     contact_correlations,
     gait_metrics,
     heading_drift_deg,
     plot_footfall,
     stride_period,
+    touchdowns_per_stride,
 )
 
 DT = 0.04
@@ -43,6 +45,24 @@ def test_stride_period_is_the_touchdown_interval() -> None:
     assert stride_period(trot(period_rows=16), DT) == pytest.approx(16 * DT)
     assert stride_period(trot(period_rows=14), DT) == pytest.approx(14 * DT)
     assert math.isnan(stride_period(np.ones((50, 4), bool), DT))  # no touchdown: standing
+
+
+def test_cadence_is_not_shortened_by_a_double_tap() -> None:
+    """A front foot that touches down twice per cycle halves the median touchdown interval of
+    that foot but not the cadence; the touchdown count shows the extra step."""
+    c = trot(n_periods=12, period_rows=16)  # period 0.64 s at 25 Hz
+    assert cadence(c, DT) == pytest.approx(16 * DT, abs=0.005)  # an eighth of a row
+    tapped = c.copy()
+    for start in range(0, len(c), 16):  # FL: in contact rows 0-7; lifts on rows 3-4
+        tapped[start + 3 : start + 5, 0] = False
+    assert stride_period(tapped[:, :1], DT) < 16 * DT  # FL alone: half its intervals shorter
+    assert cadence(tapped, DT) == pytest.approx(16 * DT, abs=0.02)
+    td = touchdowns_per_stride(tapped, DT, cadence(tapped, DT))
+    assert td[0] == pytest.approx(2.0, abs=0.2) and td[3] == pytest.approx(1.0, abs=0.1)
+    m = gait_metrics(tapped, np.zeros(len(c)), DT)
+    assert m["touchdowns_front"] == pytest.approx(1.5, abs=0.15)
+    assert m["touchdowns_hind"] == pytest.approx(1.0, abs=0.1)
+    assert math.isnan(cadence(np.ones((50, 4), bool), DT))  # standing: no period
 
 
 def test_standing_has_no_defined_correlation_and_full_duty() -> None:

@@ -359,7 +359,14 @@ class BatchStepper:
         joint_pos = qpos[:, idx.qpos_joints]
         yaw = yaw_of_quats(quat)
         phase = (self._phase0 + self._t / self.gait.period) % 1.0
-        obs = self._observation(joint_pos, gravity, ang_vel, lin_world, base_xy, yaw, phase)
+        vel_yaw = yaw
+        if self.envs[0]._command_frame:
+            want = self._desired_velocity(base_xy, yaw)
+            moving = want[:, 0] * want[:, 0] + want[:, 1] * want[:, 1] > 1e-12
+            vel_yaw = np.where(moving, np.arctan2(want[:, 1], want[:, 0]), yaw)
+        obs = self._observation(
+            joint_pos, gravity, ang_vel, lin_world, base_xy, yaw, phase, vel_yaw
+        )
         feet, body, trunk = self._contact_flags()
         inputs = self._reward_inputs(
             rot, gravity, base, lin_world, ang_vel, joint_pos, feet, body, yaw, phase
@@ -397,11 +404,14 @@ class BatchStepper:
         base_xy: np.ndarray,
         yaw: np.ndarray,
         phase: np.ndarray,
+        vel_yaw: np.ndarray,
     ) -> np.ndarray:
-        """(n, 25) float32 observations in the layout of :mod:`melacli.env.layout`, masked."""
+        """(n, 25) float32 observations in the layout of :mod:`melacli.env.layout`, masked;
+        the base velocity in the frame of yaw ``vel_yaw`` (n,) (``env.lin_vel_frame``)."""
         obs = np.empty((self.n, layout.OBS_DIM))
         F = layout.FIELDS
         c, s = np.cos(yaw), np.sin(yaw)
+        cv, sv = (c, s) if vel_yaw is yaw else (np.cos(vel_yaw), np.sin(vel_yaw))
         vx, vy, vz = lin_world[:, 0], lin_world[:, 1], lin_world[:, 2]
         gx, gy = self._goal[:, 0] - base_xy[:, 0], self._goal[:, 1] - base_xy[:, 1]
         ang = (2 * math.pi) * phase
@@ -409,8 +419,8 @@ class BatchStepper:
         obs[:, F["joint_pos"]] = joint_pos
         obs[:, F["gravity"]] = gravity
         obs[:, F["ang_vel"]] = ang_vel
-        obs[:, lv] = c * vx + s * vy
-        obs[:, lv + 1] = -s * vx + c * vy
+        obs[:, lv] = cv * vx + sv * vy
+        obs[:, lv + 1] = -sv * vx + cv * vy
         obs[:, lv + 2] = vz
         obs[:, ph] = np.sin(ang)
         obs[:, ph + 1] = np.cos(ang)

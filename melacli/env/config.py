@@ -37,6 +37,7 @@ class RewardWeights(StrictModel):
 ActionMapping = Literal["stance-box", "joint-range"]
 ContactTermination = Literal["non-foot", "trunk"]
 TrotHeading = Literal["initial", "current"]
+LinVelFrame = Literal["heading", "command"]
 
 
 class ActionConfig(StrictModel):
@@ -177,6 +178,12 @@ class EnvConfig(StrictModel):
         "initial",
         description="trotting's desired world velocity points along the heading at reset "
         "(initial: turning away costs velocity reward) or the current heading (current)",
+    )
+    lin_vel_frame: LinVelFrame = Field(
+        "heading",
+        description="frame of the observed base velocity: heading (the paper: R_z(yaw)^T v, "
+        "blind to the heading) or command (rotated by the desired velocity's direction, so a "
+        "heading error shows as sideways velocity; the heading frame where none is desired)",
     )
     goal_speed: float = Field(0.3, ge=0, le=2, description="desired speed toward the goal (m/s)")
     goal_reached: float = Field(0.3, ge=0, description="within this distance speed target is 0 (m)")

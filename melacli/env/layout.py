@@ -10,7 +10,9 @@ name                  slice     meaning, units
 joint_pos             0:12      measured joint positions q (rad), order of ``JOINT_NAMES``
 gravity               12:15     unit gravity vector in the body frame (upright: [0, 0, -1])
 ang_vel               15:18     body angular velocity in the body frame (rad/s)
-lin_vel               18:21     base linear velocity in the heading (yaw) frame (m/s)
+lin_vel               18:21     base linear velocity in the heading (yaw) frame (m/s); with
+                                ``env.lin_vel_frame = "command"`` in the frame of the
+                                desired velocity's direction instead
 phase                 21:23     gait phase vector (sin 2 pi t/T, cos 2 pi t/T), fig. S23
 goal                  23:25     goal position, horizontal, in the heading frame (m)
 ====================  ========  ========================================================

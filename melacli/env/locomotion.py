@@ -116,6 +116,7 @@ class LocomotionEnv(gym.Env):
         self.phase0 = 0.0
         self.yaw0 = 0.0
         self._trot_initial_heading = self.cfg.trot_heading == "initial"
+        self.set_lin_vel_frame(self.cfg.lin_vel_frame)
         self.goal = np.zeros(2)
         self.init_pose = ""
         self._bad_qacc = 0
@@ -126,6 +127,21 @@ class LocomotionEnv(gym.Env):
         self.action_map = amap
         self._ref_mid = amap.mid
         self._ref_half = amap.half
+
+    def set_lin_vel_frame(self, frame: str) -> None:
+        """Observe the base velocity in ``frame`` from now on (``env.lin_vel_frame``; e.g. the
+        frame a policy was trained with)."""
+        self.lin_vel_frame = frame
+        self._command_frame = frame == "command"
+
+    def velocity_frame_yaw(self) -> float:
+        """Yaw (rad) of the frame the base velocity is observed in: the desired velocity's
+        direction in the command frame (when one is desired), else the trunk's heading."""
+        if self._command_frame:
+            v = self.desired_velocity()
+            if v[0] * v[0] + v[1] * v[1] > 1e-12:
+                return math.atan2(float(v[1]), float(v[0]))
+        return self.physics.yaw()
 
     # --- episode ----------------------------------------------------------------------------
     def reset(
@@ -246,12 +262,16 @@ class LocomotionEnv(gym.Env):
         obs[F["ang_vel"]] = d.qvel[b + 3 : b + 6]
         yaw = yaw_of(quat)
         c, s = math.cos(yaw), math.sin(yaw)
+        cv, sv = (c, s)
+        if self._command_frame:
+            fy = self.velocity_frame_yaw()
+            cv, sv = math.cos(fy), math.sin(fy)
         vx, vy, vz = d.qvel[b : b + 3].tolist()
         bx, by = d.qpos[a : a + 2].tolist()
         gx, gy = self.goal[0] - bx, self.goal[1] - by
         ang = 2 * math.pi * self.phase
         lv, ph, gl = F["lin_vel"].start, F["phase"].start, F["goal"].start
-        obs[lv], obs[lv + 1], obs[lv + 2] = c * vx + s * vy, -s * vx + c * vy, vz
+        obs[lv], obs[lv + 1], obs[lv + 2] = cv * vx + sv * vy, -sv * vx + cv * vy, vz
         obs[ph], obs[ph + 1] = math.sin(ang), math.cos(ang)
         obs[gl], obs[gl + 1] = c * gx + s * gy, -s * gx + c * gy
         if self.randomizer is not None:

@@ -9,6 +9,13 @@ All inputs are per policy step (25 Hz) rows of an evaluation trace:
   (NaN).
 - **stride period** (s): the median time between successive touchdowns (an air-to-contact
   edge) of the same foot, over all feet; the reference trot's period is 0.6 s.
+- **cadence** (s): the gait's period, from each foot's contact signal: the lag of the first
+  peak of its autocorrelation between 0.2 and 2 s that reaches 80 % of the highest peak there
+  (and 0.2), refined by a parabola through the peak and its neighbours, averaged over the
+  feet. Unlike the stride period it is not shortened by a foot that touches down twice in one
+  cycle (a stumble or scuff in swing).
+- **touchdowns per stride**: touchdowns of each foot per cadence period (1 in a clean trot),
+  averaged over the front (``touchdowns_front``) and the hind feet (``touchdowns_hind``).
 - **duty factor**: the share of rows each foot is in contact, averaged over the feet.
 - **heading drift** (deg): the wrapped change of yaw from the first to the last row.
 """
@@ -54,6 +61,42 @@ def stride_period(contact: np.ndarray, dt: float) -> float:
     return float(np.median(gaps)) if gaps else float("nan")
 
 
+def _acf_period(x: np.ndarray, dt: float, lo: float = 0.2, hi: float = 2.0) -> float:
+    """Period (s) of one contact signal (T,) from its autocorrelation; NaN when aperiodic."""
+    x = x.astype(np.float64) - x.mean()
+    n = len(x)
+    if n < 3 or x.var() < 1e-12:
+        return float("nan")
+    r = np.correlate(x, x, "full")[n - 1 :] / (x.var() * np.arange(n, 0, -1))
+    k_lo, k_hi = max(1, math.ceil(lo / dt)), min(n - 2, math.floor(hi / dt))
+    peaks = [
+        k for k in range(k_lo, k_hi + 1) if r[k] > 0.2 and r[k] >= r[k - 1] and r[k] >= r[k + 1]
+    ]
+    if not peaks:
+        return float("nan")
+    top = max(r[k] for k in peaks)
+    k = next(k for k in peaks if r[k] >= 0.8 * top)  # not a partial match (a double tap)
+    den = r[k - 1] - 2.0 * r[k] + r[k + 1]
+    shift = 0.5 * (r[k - 1] - r[k + 1]) / den if den < 0 else 0.0
+    return float((k + shift) * dt)
+
+
+def cadence(contact: np.ndarray, dt: float) -> float:
+    """Mean over the feet of :func:`_acf_period` of each foot's contact (T, 4); NaN if none."""
+    c = np.asarray(contact, dtype=bool)
+    periods = [p for f in range(c.shape[1]) if np.isfinite(p := _acf_period(c[:, f], dt))]
+    return float(np.mean(periods)) if periods else float("nan")
+
+
+def touchdowns_per_stride(contact: np.ndarray, dt: float, period: float) -> np.ndarray:
+    """(4,) touchdowns of each foot per ``period`` (s) over the episode (NaN if no period)."""
+    c = np.asarray(contact, dtype=bool)
+    if not np.isfinite(period) or period <= 0 or len(c) < 2:
+        return np.full(c.shape[1], np.nan)
+    downs = (~c[:-1] & c[1:]).sum(axis=0)
+    return downs / ((len(c) - 1) * dt / period)
+
+
 def heading_drift_deg(yaw: np.ndarray) -> float:
     """Wrapped yaw change (deg) from the first to the last row."""
     if len(yaw) < 2:
@@ -66,10 +109,15 @@ def gait_metrics(contact: np.ndarray, yaw: np.ndarray, dt: float) -> dict[str, f
     """Every metric of the module docstring for one episode."""
     c = np.asarray(contact, dtype=bool)
     diag, anti = contact_correlations(c) if len(c) > 1 else (float("nan"), float("nan"))
+    period = cadence(c, dt) if len(c) > 1 else float("nan")
+    td = touchdowns_per_stride(c, dt, period) if len(c) > 1 else np.full(4, np.nan)
     return {
         "diagonal_corr": diag,
         "anti_corr": anti,
         "stride_period_s": stride_period(c, dt) if len(c) > 1 else float("nan"),
+        "cadence_s": period,
+        "touchdowns_front": float(td[:2].mean()),
+        "touchdowns_hind": float(td[2:].mean()),
         "duty_factor": float(c.mean()) if c.size else float("nan"),
         "heading_drift_deg": heading_drift_deg(np.asarray(yaw, dtype=np.float64)),
     }

@@ -43,9 +43,10 @@ class TorchPolicy:
         self.arch = str(blob["actor_spec"]["arch"])
         self.n_experts = int(getattr(self.actor, "n_experts", 1)) if self.arch != "expert" else 0
         self.name = str(path)
-        from melacli.checkpoint import policy_action_map
+        from melacli.checkpoint import policy_action_map, policy_lin_vel_frame
 
         self.action_map = policy_action_map(blob)  # what its actions mean (the env adopts it)
+        self.lin_vel_frame = policy_lin_vel_frame(blob)  # what it observed (the env adopts it)
 
     def reset(self, env: Any) -> None:
         pass
@@ -86,9 +87,10 @@ class ExportedPolicy:
         n = int((meta or {}).get("n_experts", 0) or 0)
         self.n_experts = n if n > 1 else 0
         self.name = str(path)
-        from melacli.checkpoint import policy_action_map
+        from melacli.checkpoint import policy_action_map, policy_lin_vel_frame
 
         self.action_map = policy_action_map({"meta": meta or {}})
+        self.lin_vel_frame = policy_lin_vel_frame({"meta": meta or {}})
 
     def reset(self, env: Any) -> None:
         pass

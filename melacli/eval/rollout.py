@@ -137,6 +137,8 @@ def run_episode(
         env.mask = np.ones_like(env.mask)  # full observation; each policy masks its own
         if getattr(policy, "action_map", None) is not None:
             env.set_action_map(policy.action_map)  # the policy's actions mean what they did
+        if getattr(policy, "lin_vel_frame", None) is not None:
+            env.set_lin_vel_frame(policy.lin_vel_frame)  # ... and it sees what it saw
         obs, _ = env.reset(seed=env_seed, options=scenario.reset_options(params, episode))
         state: dict[str, Any] = {}
         scenario.begin(env, params, state)

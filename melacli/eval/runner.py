@@ -114,7 +114,9 @@ def write_footfalls(out: Path, groups: list[tuple[Scenario, Any, list]]) -> list
         info = {
             "diag": f"{m.get('diagonal_corr', float('nan')):.2f}",
             "anti": f"{m.get('anti_corr', float('nan')):.2f}",
-            "stride": f"{m.get('stride_period_s', float('nan')):.2f}s",
+            "cadence": f"{m.get('cadence_s', float('nan')):.2f}s",
+            "touchdowns/stride front": f"{m.get('touchdowns_front', float('nan')):.1f}",
+            "hind": f"{m.get('touchdowns_hind', float('nan')):.1f}",
         }
         tr = r.trace
         paths.append(

@@ -99,6 +99,13 @@ class SACConfig(StrictModel):
     gate_lr_scale: float = Field(
         default=1.0, gt=0, le=100, description="the gate's learning rate as a multiple of lr"
     )
+    mirror: float = Field(
+        default=0.0,
+        ge=0,
+        le=1,
+        description="share of each batch's transitions replaced by their left/right mirror "
+        "images (melacli.env.symmetry; 0: off, the paper)",
+    )
     gate_balance: float = Field(
         default=0.0,
         ge=0,

@@ -115,11 +115,13 @@ def pretrain(
 
 def check_action_map(name: str, path: Path, blob: dict[str, Any], cfg: CotrainConfig) -> None:
     """Blending experts' parameters only makes sense when their actions mean the same joint
-    references as the co-training env's: raise a one-line error when they do not."""
+    references as the co-training env's, and their velocity input the same frame (for experts
+    that observe it): raise a one-line error when they do not."""
     import numpy as np
 
-    from melacli.checkpoint import policy_action_map
+    from melacli.checkpoint import policy_action_map, policy_lin_vel_frame
     from melacli.env.control import ActionMap
+    from melacli.env.tasks import TASKS
 
     mine, theirs = ActionMap.from_config(cfg.env.action), policy_action_map(blob)
     if not (np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)):
@@ -127,6 +129,14 @@ def check_action_map(name: str, path: Path, blob: dict[str, Any], cfg: CotrainCo
             f"env.action: --{name} {path} was trained with the '{theirs.mapping}' action mapping "
             f"but this co-training uses '{mine.mapping}'; set env.action to the experts' "
             "mapping or give experts trained with this one"
+        )
+    frame = policy_lin_vel_frame(blob)
+    task = TASKS.get(str((blob.get("meta") or {}).get("task")), TASKS["target-following"])
+    if "lin_vel" in task.obs_fields and frame != cfg.env.lin_vel_frame:
+        raise MelaError(
+            f"env.lin_vel_frame: --{name} {path} observed its velocity in the '{frame}' frame "
+            f"but this co-training uses '{cfg.env.lin_vel_frame}'; set "
+            f"env.lin_vel_frame={frame} or give experts trained with this one"
         )
 
 

@@ -42,6 +42,7 @@ from melacli.env.randomize import DRAW_NAMES
 from melacli.env.vector import VectorEnv
 from melacli.errors import MelaError
 from melacli.eval.episodes import eval_options, run_episode
+from melacli.train.augment import Mirror
 from melacli.train.metrics import MetricsWriter, plot_learning_curve
 from melacli.train.replay import ReplayBuffer
 from melacli.train.runconfig import CotrainConfig, PretrainConfig
@@ -243,6 +244,7 @@ class Trainer:
                 f"sac.buffer_size: not enough memory for a replay buffer of "
                 f"{min(cfg.sac.buffer_size, t.total_samples)} transitions; lower it"
             ) from None
+        self.mirror = Mirror(cfg.sac.mirror, self.sac.device) if cfg.sac.mirror > 0 else None
         self.rng = np.random.default_rng(t.seed + 2)
         self.samples = 0
         self.wall_s = 0.0
@@ -355,7 +357,10 @@ class Trainer:
         """The batches of the next ``k`` updates, drawn now (on the calling thread): the learner
         never reads the replay, so transitions can be added while it runs."""
         bs = self.cfg.sac.batch_size
-        return [self.replay.sample(bs) for _ in range(k)]
+        batches = [self.replay.sample(bs) for _ in range(k)]
+        if self.mirror is not None:
+            batches = [self.mirror(b, self.replay.rng) for b in batches]
+        return batches
 
     def _updates(self, batches: list[dict[str, torch.Tensor]]) -> list[dict[str, float]]:
         """One SAC update per batch; a non-finite loss raises :class:`Diverged`."""
