@@ -56,7 +56,9 @@ def test_is_fallen_rule() -> None:
 def test_skills_fit_routes_fallen_states_to_the_fall_recovery_copies(one_torch_thread) -> None:
     """On states of the expert switch, the fitted gate gives the switch's group most of the
     weight, and the split inside the group stays spread (no copy takes everything)."""
-    cfg = load_run_config("cotrain", "quick").env
+    # 4 s episodes: six resets in 600 samples, so some start in fall poses (a good trotting
+    # expert may never fall in one long episode)
+    cfg = load_run_config("cotrain", "quick", ["env.episode_s=4"]).env
     fr, _ = load_policy("fall-recovery")
     tr, _ = load_policy("trotting")
     g = gi.GateInitConfig(mode="skills", samples=600, updates=300)
