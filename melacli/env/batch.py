@@ -359,9 +359,16 @@ class BatchStepper:
         joint_pos = qpos[:, idx.qpos_joints]
         yaw = yaw_of_quats(quat)
         phase = (self._phase0 + self._t / self.gait.period) % 1.0
+        command_frame = self.envs[0]._command_frame
+        # one desired velocity for the command frame and the base-velocity term
+        want = (
+            self._desired_velocity(base_xy, yaw)
+            if command_frame or "base_velocity" in self.weights
+            else None
+        )
         vel_yaw = yaw
-        if self.envs[0]._command_frame:
-            want = self._desired_velocity(base_xy, yaw)
+        if command_frame:
+            assert want is not None
             moving = want[:, 0] * want[:, 0] + want[:, 1] * want[:, 1] > 1e-12
             vel_yaw = np.where(moving, np.arctan2(want[:, 1], want[:, 0]), yaw)
         obs = self._observation(
@@ -369,7 +376,7 @@ class BatchStepper:
         )
         feet, body, trunk = self._contact_flags()
         inputs = self._reward_inputs(
-            rot, gravity, base, lin_world, ang_vel, joint_pos, feet, body, yaw, phase
+            rot, gravity, base, lin_world, ang_vel, joint_pos, feet, body, yaw, phase, want
         )
         reward, terms = BR.compute(inputs, self.weights)
         terminated = self._terminations(body, trunk, quat)
@@ -442,8 +449,11 @@ class BatchStepper:
         body: np.ndarray,
         yaw: np.ndarray,
         phase: np.ndarray,
+        desired_vel: np.ndarray | None,
     ) -> BR.BatchRewardInputs:
-        """The inputs of the weighted terms (``LocomotionEnv._reward_inputs`` per env)."""
+        """The inputs of the weighted terms (``LocomotionEnv._reward_inputs`` per env);
+        ``desired_vel`` (n, 3): :meth:`_desired_velocity`, given when the base-velocity term is
+        weighted."""
         w = self.weights
         idx = self.idx
         base_xy = base[:, :2]
@@ -451,7 +461,7 @@ class BatchStepper:
             gravity_body=gravity,
             base_height=base[:, 2],
             base_vel=lin_world,
-            base_vel_target=self._desired_velocity(base_xy, yaw) if "base_velocity" in w else None,
+            base_vel_target=desired_vel if "base_velocity" in w else None,
             joint_torque=self._force[:, idx.actuators],
             joint_vel=self._qvel[:, idx.qvel_joints],
             joint_pos=joint_pos,

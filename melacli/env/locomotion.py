@@ -134,14 +134,14 @@ class LocomotionEnv(gym.Env):
         self.lin_vel_frame = frame
         self._command_frame = frame == "command"
 
-    def velocity_frame_yaw(self) -> float:
+    def _velocity_frame_yaw(self, yaw: float) -> float:
         """Yaw (rad) of the frame the base velocity is observed in: the desired velocity's
-        direction in the command frame (when one is desired), else the trunk's heading."""
+        direction in the command frame (when one is desired), else the trunk's ``yaw``."""
         if self._command_frame:
             v = self.desired_velocity()
             if v[0] * v[0] + v[1] * v[1] > 1e-12:
                 return math.atan2(float(v[1]), float(v[0]))
-        return self.physics.yaw()
+        return yaw
 
     # --- episode ----------------------------------------------------------------------------
     def reset(
@@ -262,9 +262,9 @@ class LocomotionEnv(gym.Env):
         obs[F["ang_vel"]] = d.qvel[b + 3 : b + 6]
         yaw = yaw_of(quat)
         c, s = math.cos(yaw), math.sin(yaw)
-        cv, sv = (c, s)
+        cv, sv = c, s
         if self._command_frame:
-            fy = self.velocity_frame_yaw()
+            fy = self._velocity_frame_yaw(yaw)
             cv, sv = math.cos(fy), math.sin(fy)
         vx, vy, vz = d.qvel[b : b + 3].tolist()
         bx, by = d.qpos[a : a + 2].tolist()
