@@ -36,7 +36,7 @@ def _child_main() -> None:
         job = json.loads(sys.stdin.read())
         func = getattr(importlib.import_module(job["module"]), job["fn"])
         result = func(progress=lambda msg: send("progress", msg), **job["kwargs"])
-        from melacli.train.trainer import peak_rss_mb
+        from melacli.train.runtime import peak_rss_mb
 
         result["peak_rss_mb"] = peak_rss_mb()
         send("result", result)

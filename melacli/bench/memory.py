@@ -93,8 +93,9 @@ def memory_run(
     that of acting and updating alone."""
     from melacli.env.procvec import ProcVectorEnv
     from melacli.train.runconfig import load_run_config
+    from melacli.train.runtime import peak_rss_mb
     from melacli.train.stages import cotrain_actor, expert_actor
-    from melacli.train.trainer import Trainer, peak_rss_mb
+    from melacli.train.trainer import Trainer
 
     stage = "cotrain" if kind == "cotrain" else "fall-recovery"
     total = fill + steps

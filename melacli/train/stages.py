@@ -22,7 +22,8 @@ from melacli.env.config import upgrade_env_dict
 from melacli.errors import MelaError
 from melacli.nets import build_actor
 from melacli.train.runconfig import CotrainConfig, PretrainConfig
-from melacli.train.trainer import Reporter, Trainer, TrainResult
+from melacli.train.runtime import TrainResult
+from melacli.train.trainer import Reporter, Trainer
 
 F = TypeVar("F", bound=Callable[..., Any])
 _HELD: contextvars.ContextVar[list[tuple[Path, bool | None, RunLock]]] = contextvars.ContextVar(

@@ -12,16 +12,12 @@ saved: the last checkpoint stays the last good state.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import math
-import os
-import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,16 +32,22 @@ from melacli.checkpoint import (
     save_policy,
 )
 from melacli.env.control import ActionMap
-from melacli.env.locomotion import LocomotionEnv
 from melacli.env.procvec import ProcVectorEnv
 from melacli.env.randomize import DRAW_NAMES
 from melacli.env.vector import VectorEnv
 from melacli.errors import MelaError
-from melacli.eval.episodes import eval_options, run_episode
 from melacli.train.augment import Mirror
 from melacli.train.metrics import MetricsWriter, plot_learning_curve
+from melacli.train.monitor import evaluate, gate_stats, log_draws
 from melacli.train.replay import ReplayBuffer
 from melacli.train.runconfig import CotrainConfig, PretrainConfig
+from melacli.train.runtime import (
+    Diverged,
+    TrainResult,
+    check_replay_memory,
+    peak_rss_mb,
+    stop_on_signals,
+)
 from melacli.train.sac import SAC
 
 Reporter = Callable[[dict[str, Any]], None]
@@ -61,120 +63,6 @@ SAC_METRICS = (
     "entropy",
     "q/mean",
 )
-
-
-class Diverged(MelaError):
-    """A SAC update produced a non-finite loss: the run stops without saving (exit code 1)."""
-
-    def __init__(self, message: str) -> None:
-        super().__init__(message, exit_code=1)
-
-
-REPLAY_BYTES_PER_SAMPLE = 4 * (2 * 25 + 12 + 2)
-"""float32 obs, next obs, action, reward and done of one transition."""
-
-
-def check_replay_memory(capacity: int) -> None:
-    """A one-line error when the replay buffer cannot fit in this machine's memory."""
-    need = capacity * REPLAY_BYTES_PER_SAMPLE
-    try:
-        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
-        return
-    if need > 0.8 * have:
-        raise MelaError(
-            f"sac.buffer_size: {capacity} transitions need {need / 2**30:.1f} GiB, more than "
-            f"this machine's memory allows ({have / 2**30:.1f} GiB); lower sac.buffer_size"
-        )
-
-
-@dataclass
-class TrainResult:
-    """What a finished or interrupted run reports."""
-
-    run_dir: Path
-    samples: int
-    interrupted: bool
-    wall_s: float
-    last_eval: dict[str, float]
-
-
-@contextlib.contextmanager
-def stop_on_signals() -> Iterator[dict[str, bool]]:
-    """Yield a flag dict set to stop=True on SIGINT/SIGTERM; restores the old handlers."""
-    flag = {"stop": False}
-
-    def handler(signum: int, frame: Any) -> None:
-        flag["stop"] = True
-
-    old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            old[sig] = signal.signal(sig, handler)
-        except ValueError:  # not the main thread
-            pass
-    try:
-        yield flag
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
-
-
-def evaluate(
-    actor: torch.nn.Module, task: str, env_cfg: Any, episodes: int, seed: int = 10_000
-) -> dict[str, float]:
-    """Deterministic episodes (fall recovery: one per pose) -> mean return, success, stand time."""
-    env = LocomotionEnv(task, env_cfg)
-    results = []
-    with torch.no_grad():
-        for k in range(episodes):
-
-            def policy(obs: np.ndarray) -> np.ndarray:
-                x = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
-                return torch.tanh(actor(x)[0])[0].numpy().astype(np.float64)
-
-            results.append(run_episode(env, policy, seed + k, eval_options(task, k)))
-    env.close()
-    stand = [r.stand_time for r in results if r.stand_time is not None]
-    return {
-        "eval/return": float(np.mean([r.ret for r in results])),
-        "eval/step_reward": float(np.mean([r.ret / max(r.length, 1) for r in results])),
-        "eval/success": float(np.mean([r.success for r in results])),
-        "eval/length": float(np.mean([r.length for r in results])),
-        "eval/stand_time": float(np.mean(stand)) if stand else float("nan"),
-    }
-
-
-def _log_draws(log: MetricsWriter, samples: int, info: dict[str, Any]) -> None:
-    """Append the randomisation draws of the envs that reset (``info["randomization"]``)."""
-    for i, drawn in enumerate(info.get("randomization") or ()):
-        if drawn is not None:
-            log.write({"samples": samples, "env": i, **dict(zip(DRAW_NAMES, drawn))})
-
-
-def peak_rss_mb() -> float:
-    """Peak resident memory of this process so far (MiB; Linux reports KiB, macOS bytes)."""
-    import resource
-    import sys
-
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
-
-
-def gate_stats(actor: torch.nn.Module, obs: np.ndarray) -> dict[str, float]:
-    """Per-expert mean gate weight and mean entropy on ``obs`` (B, 25); {} for an expert."""
-    with torch.no_grad():
-        out = actor(torch.as_tensor(obs, dtype=torch.float32))
-    gate = out[2]
-    if gate is None:
-        return {}
-    g = gate.float()
-    ent = -(g * torch.log(g.clamp_min(1e-12))).sum(-1).mean()
-    stats = {f"gate/w{n}": float(v) for n, v in enumerate(g.mean(0))}
-    stats["gate/entropy"] = float(ent)
-    stats["gate/entropy_max"] = float(np.log(g.shape[1]))
-    stats["gate/top_share"] = float(g.max(-1).values.mean())
-    return stats
 
 
 class Trainer:
@@ -491,7 +379,7 @@ class Trainer:
         else:
             obs, info0 = self.venv.reset()
             if draw_log is not None:
-                _log_draws(draw_log, 0, info0)
+                log_draws(draw_log, 0, info0)
         n = t.n_envs
         acc: dict[str, list[float]] = {}
         ep_returns: list[float] = []
@@ -522,7 +410,7 @@ class Trainer:
                 obs = next_obs
                 self.samples += n
                 if draw_log is not None:
-                    _log_draws(draw_log, self.samples, info)
+                    log_draws(draw_log, self.samples, info)
                 ready = self.samples >= cfg.sac.warmup and len(self.replay) >= cfg.sac.batch_size
                 self.pending = self.sac.num_updates_for(n) if ready else 0
                 last = self.samples >= t.total_samples
