@@ -86,6 +86,8 @@ CONFIGS = [
     # the base velocity observed in the frame of the desired velocity
     ("trotting", {**SHORT, "lin_vel_frame": "command"}),
     ("target-following", {**SHORT, "lin_vel_frame": "command"}),
+    # goals that move at a speed drawn per episode
+    ("target-following", {**SHORT, "goal_motion": [0.2, 0.6], "goal_speed": 0.5}),
 ]
 
 

@@ -391,3 +391,41 @@ def test_desired_velocity(make_env) -> None:
     env = make_env("trotting")
     env.reset(seed=0, options={"pose": "stand", "yaw": np.pi / 2})
     np.testing.assert_allclose(env.desired_velocity(), [0.0, 0.3, 0.0], atol=1e-9)
+
+
+def test_moving_goal_moves_at_its_drawn_velocity(make_env) -> None:
+    """``goal_motion``: each episode draws a speed in the range and a direction; the goal moves
+    by velocity x 40 ms a step; the desired velocity is the goal's plus goal_speed toward it
+    (only the goal's within goal_reached); a goal given by the caller does not move."""
+    env = make_env("target-following", goal_motion=(0.2, 0.6), goal_speed=0.5, episode_s=2.0)
+    speeds = []
+    for seed in range(30):
+        env.reset(seed=seed)
+        speeds.append(np.linalg.norm(env.goal_vel))
+    assert 0.2 <= min(speeds) and max(speeds) <= 0.6 and max(speeds) - min(speeds) > 0.2
+    env.reset(seed=3)
+    g0, vel = env.goal.copy(), env.goal_vel.copy()
+    for _ in range(10):
+        env.step(np.zeros(12))
+    np.testing.assert_allclose(env.goal, g0 + vel * 0.4, atol=1e-12)
+    delta = env.goal - env.physics.base_pos()[:2]
+    want = vel + 0.5 * delta / np.linalg.norm(delta)
+    np.testing.assert_allclose(env.desired_velocity(), [*want, 0.0], atol=1e-12)
+    env.goal = env.physics.base_pos()[:2] + 0.1  # within goal_reached: match the goal
+    np.testing.assert_allclose(env.desired_velocity(), [*vel, 0.0], atol=1e-12)
+    env.reset(seed=3, options={"goal": (1.0, 2.0)})
+    np.testing.assert_array_equal(env.goal_vel, [0.0, 0.0])
+    env.step(np.zeros(12))
+    np.testing.assert_array_equal(env.goal, [1.0, 2.0])
+    # the paper's fixed goals draw nothing: the same seed gives the same goal as before
+    fixed = make_env("target-following")
+    fixed.reset(seed=3)
+    np.testing.assert_array_equal(fixed.goal_vel, [0.0, 0.0])
+    assert np.linalg.norm(fixed.goal - g0) < 1e-12
+
+
+def test_goal_motion_range_is_checked() -> None:
+    from melacli.env.config import EnvConfig
+
+    with pytest.raises(ValueError, match="goal_motion"):
+        EnvConfig.model_validate({"task": "target-following", "goal_motion": (0.5, 0.2)})

@@ -175,6 +175,7 @@ class BatchStepper:
         self._yaw0 = np.zeros(n)
         self._bad0 = np.zeros(n, dtype=np.int64)
         self._goal = np.zeros((n, 2))
+        self._goal_vel = np.zeros((n, 2))
         self._randomized = all(e.randomizer is not None for e in envs)
         self._motors = [e.motor for e in envs]
         self._plain_motor = all(mm.kind == "peak" for mm in self._motors)
@@ -253,7 +254,11 @@ class BatchStepper:
                 self._foot_xpos[i] = v.geom_xpos[feet]
                 self._foot_cvel[i] = v.cvel[fb]
                 self._com[i] = v.subtree_com[trunk]
-            self._goal[i] = self.envs[i].goal
+            env = self.envs[i]
+            if env._goal_moves:
+                env.goal = env.goal + env.goal_vel * env.period
+            self._goal[i] = env.goal
+            self._goal_vel[i] = env.goal_vel
 
     # --- the batch computation -----------------------------------------------------------------
     def _contact_flags(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -289,7 +294,7 @@ class BatchStepper:
             dist = np.sqrt(delta[:, 0] * delta[:, 0] + delta[:, 1] * delta[:, 1])
             far = dist > cfg.goal_reached
             safe = np.where(far, dist, 1.0)[:, None]
-            out[:, :2] = np.where(far[:, None], cfg.goal_speed * delta / safe, 0.0)
+            out[:, :2] = self._goal_vel + np.where(far[:, None], cfg.goal_speed * delta / safe, 0.0)
         elif self.task.uses_gait:
             h = self._yaw0 if self.envs[0]._trot_initial_heading else yaw
             v = cfg.gait.forward_speed

@@ -186,7 +186,15 @@ class EnvConfig(StrictModel):
         "heading error shows as sideways velocity; the heading frame where none is desired)",
     )
     goal_speed: float = Field(0.3, ge=0, le=2, description="desired speed toward the goal (m/s)")
-    goal_reached: float = Field(0.3, ge=0, description="within this distance speed target is 0 (m)")
+    goal_reached: float = Field(
+        0.3, ge=0, description="within this distance the desired velocity is the goal's own (m)"
+    )
+    goal_motion: Range = Field(
+        (0.0, 0.0),
+        description="speed range of a moving goal in training (m/s): each episode draws a speed "
+        "and a direction and the goal moves at that constant velocity; (0, 0) keeps the goal "
+        "fixed (the paper, fig. S27). A moving goal adds its velocity to the desired one",
+    )
     init_joint_noise: float = Field(
         0.05, ge=0, le=1, description="uniform joint noise at reset (rad)"
     )
@@ -203,6 +211,11 @@ class EnvConfig(StrictModel):
     randomize: RandomizeConfig = Field(default_factory=RandomizeConfig)
     gait: GaitConfig = Field(default_factory=GaitConfig)
     reward: RewardWeights = Field(default_factory=RewardWeights)
+
+    @field_validator("goal_motion")
+    @classmethod
+    def _goal_motion(cls, v: Range) -> Range:
+        return _check_range(v, 0.0, 2.0, "goal_motion")
 
 
 def upgrade_env_dict(env: dict[str, Any]) -> dict[str, Any]:

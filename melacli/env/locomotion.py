@@ -118,6 +118,9 @@ class LocomotionEnv(gym.Env):
         self._trot_initial_heading = self.cfg.trot_heading == "initial"
         self.set_lin_vel_frame(self.cfg.lin_vel_frame)
         self.goal = np.zeros(2)
+        self.goal_vel = np.zeros(2)
+        """(2,) the goal's world velocity this episode (m/s; ``env.goal_motion``, else 0)."""
+        self._goal_moves = self.spec_task.uses_goal and self.cfg.goal_motion[1] > 0
         self.init_pose = ""
         self._bad_qacc = 0
 
@@ -200,6 +203,11 @@ class LocomotionEnv(gym.Env):
             self.goal = self.physics.base_pos()[:2] + r * np.array([np.cos(ang), np.sin(ang)])
         else:
             self.goal = self.physics.base_pos()[:2].copy()
+        self.goal_vel = np.zeros(2)
+        if self._goal_moves and "goal" not in opts:  # scenarios move their goals themselves
+            lo, hi = self.cfg.goal_motion
+            speed, ang = rng.uniform(lo, hi), rng.uniform(-np.pi, np.pi)
+            self.goal_vel = speed * np.array([np.cos(ang), np.sin(ang)])
         self.t = 0.0
         self.steps = 0
         self._bad_qacc = self.physics.instability_count()
@@ -228,6 +236,8 @@ class LocomotionEnv(gym.Env):
         self.motor.advance(d, self.n_substeps)
         self.t += self.period
         self.steps += 1
+        if self._goal_moves:
+            self.goal = self.goal + self.goal_vel * self.period
         truncated = self.steps >= self.max_steps
         if not self.physics.is_finite() or self.physics.instability_count() > self._bad_qacc:
             info = {"diverged": True, "reward_terms": {}, "time": self.t}
@@ -284,9 +294,10 @@ class LocomotionEnv(gym.Env):
         if self.spec_task.uses_goal:
             delta = self.goal - p.base_pos()[:2]
             dist = float(np.linalg.norm(delta))
+            vel = np.array([*self.goal_vel, 0.0])
             if dist <= self.cfg.goal_reached:
-                return np.zeros(3)
-            return np.array([*(self.cfg.goal_speed * delta / dist), 0.0])
+                return vel
+            return vel + np.array([*(self.cfg.goal_speed * delta / dist), 0.0])
         if self.spec_task.uses_gait:
             yaw = self.yaw0 if self._trot_initial_heading else p.yaw()
             v = self.cfg.gait.forward_speed
@@ -348,6 +359,7 @@ class LocomotionEnv(gym.Env):
             "phase0": self.phase0,
             "yaw0": self.yaw0,
             "goal": self.goal.copy(),
+            "goal_vel": self.goal_vel.copy(),
             "init_pose": self.init_pose,
             "rng": self.np_random.bit_generator.state,
             "randomize": None if self.randomizer is None else self.randomizer.get_state(),
@@ -365,6 +377,7 @@ class LocomotionEnv(gym.Env):
         self.phase0 = float(state["phase0"])
         self.yaw0 = float(state.get("yaw0", 0.0))
         self.goal = np.array(state["goal"])
+        self.goal_vel = np.array(state.get("goal_vel", (0.0, 0.0)))
         self.init_pose = str(state["init_pose"])
         self.np_random.bit_generator.state = state["rng"]
         if self.randomizer is not None and state.get("randomize") is not None:
