@@ -255,8 +255,7 @@ class BatchStepper:
                 self._foot_cvel[i] = v.cvel[fb]
                 self._com[i] = v.subtree_com[trunk]
             env = self.envs[i]
-            if env._goal_moves:
-                env.goal = env.goal + env.goal_vel * env.period
+            env.advance_goal()
             self._goal[i] = env.goal
             self._goal_vel[i] = env.goal_vel
 

@@ -221,6 +221,12 @@ class LocomotionEnv(gym.Env):
         """Gait phase in [0, 1)."""
         return float((self.phase0 + self.t / self.gait.period) % 1.0)
 
+    def advance_goal(self) -> None:
+        """Move a moving goal (``env.goal_motion``) by one policy period; fixed goals stay.
+        Both env paths call it once a step, after the physics."""
+        if self._goal_moves:
+            self.goal = self.goal + self.goal_vel * self.period
+
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         rz = self.randomizer
@@ -236,8 +242,7 @@ class LocomotionEnv(gym.Env):
         self.motor.advance(d, self.n_substeps)
         self.t += self.period
         self.steps += 1
-        if self._goal_moves:
-            self.goal = self.goal + self.goal_vel * self.period
+        self.advance_goal()
         truncated = self.steps >= self.max_steps
         if not self.physics.is_finite() or self.physics.instability_count() > self._bad_qacc:
             info = {"diverged": True, "reward_terms": {}, "time": self.t}
