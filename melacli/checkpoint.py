@@ -201,8 +201,14 @@ class RunLock:
             self._f = None
 
 
-def describe_interface(env_cfg: dict[str, Any]) -> dict[str, Any]:
-    """Observation layout, action bounds, filter and rates: what a controller needs."""
+def describe_interface(
+    env_cfg: dict[str, Any], actor_spec: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Observation layout, action bounds, filter and rates: what a controller needs.
+
+    ``actor_spec`` (a :func:`melacli.nets.build_actor` spec) gives the observation entries its
+    experts and gate read; without it, the paper's (entries 0-22 and ``layout.GATE_INDEX``)."""
+    spec = actor_spec or {}
     from melacli.env.control import ActionMap
 
     amap = ActionMap.from_config(env_cfg.get("action", {"mapping": "joint-range"}))
@@ -211,8 +217,8 @@ def describe_interface(env_cfg: dict[str, Any]) -> dict[str, Any]:
             "dim": layout.OBS_DIM,
             "fields": {k: [s.start, s.stop] for k, s in layout.FIELDS.items()},
             "names": layout.field_names(),
-            "expert_input": [layout.EXPERT_SLICE.start, layout.EXPERT_SLICE.stop],
-            "gate_input": layout.GATE_INDEX.tolist(),
+            "expert_input": list(spec.get("expert_index", range(layout.EXPERT_DIM))),
+            "gate_input": list(spec.get("gate_index", layout.GATE_INDEX.tolist())),
             "lin_vel_frame": env_cfg.get("lin_vel_frame", "heading"),
         },
         "action": {
@@ -246,7 +252,7 @@ def make_meta(kind: str, stage: str, config: dict[str, Any], actor_spec: dict[st
         "mela_version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "actor": actor_spec,
-        **describe_interface(config["env"]),
+        **describe_interface(config["env"], actor_spec),
     }
 
 

@@ -106,6 +106,46 @@ def test_load_expert_copies_exactly_into_its_slot() -> None:
         actor.load_expert(4, mlp)
 
 
+def test_with_inputs_moves_columns_and_zeroes_new_inputs() -> None:
+    """A 23-input expert widened to read the goal too (entries 23-24) keeps its outputs for any
+    goal; its first layer holds the old columns in order and zeros for the two new ones."""
+    from melacli.nets.mlp import with_inputs
+
+    mlp = ExpertMLP(layout.EXPERT_DIM, layout.ACT_DIM, (32, 16))
+    _randomise(mlp, 3)
+    src, dst = list(range(23)), list(range(25))
+    wide = with_inputs(mlp, src, dst)
+    w_old, w_new = mlp.layers[0].weight, wide.layers[0].weight
+    assert w_new.shape == (32, 25)
+    assert torch.equal(w_new[:, :23], w_old) and torch.all(w_new[:, 23:] == 0)
+    obs = _obs(16)
+    torch.testing.assert_close(wide(obs), mlp(obs[:, :23]), atol=1e-6, rtol=1e-6)
+    # a reordering subset: entries 0-11 and 21-22 (joints and phase) into all 25
+    sub = list(range(12)) + [21, 22]
+    small = ExpertMLP(len(sub), layout.ACT_DIM, (8,))
+    _randomise(small, 4)
+    moved = with_inputs(small, sub, dst)
+    torch.testing.assert_close(moved(obs), small(obs[:, sub]), atol=1e-6, rtol=1e-6)
+    with pytest.raises(ValueError, match="lack"):
+        with_inputs(mlp, src, list(range(12)))
+
+
+def test_load_expert_with_a_narrower_source_index() -> None:
+    """A MELA actor whose experts see the goal takes stage-1 experts that did not: the slot
+    computes the stage-1 expert's outputs whatever the goal."""
+    wide = build_actor("mela", seed=0, expert_index=list(range(25)), **SMALL)
+    expert = build_actor("expert", seed=7, expert_hidden=(32, 16))
+    wide.load_expert(2, expert.net, expert.expert_in.indices)
+    obs = _obs()
+    one_hot = torch.zeros(32, 4)
+    one_hot[:, 2] = 1.0
+    out = wide.experts.blended_forward(wide.expert_in(obs), one_hot)
+    mean, _ = wide.split_output(out)
+    torch.testing.assert_close(mean, expert(obs).mean, atol=1e-6, rtol=1e-6)
+    with pytest.raises(ValueError):  # without the index the shapes do not fit
+        wide.load_expert(2, expert.net)
+
+
 def test_stage1_expert_actor_transfers_into_mela() -> None:
     """A stage-1 'expert' actor's network loads into a slot; one-hot gate then matches it."""
     expert = build_actor("expert", seed=7, expert_hidden=(32, 16))

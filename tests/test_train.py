@@ -412,6 +412,36 @@ def test_cotrain_actor_rejects_odd_n_swapped_stages_and_other_sizes(
         cotrain_actor(cfg, fall, trot.parent / "missing")
 
 
+def test_cotrain_actor_with_experts_that_see_the_goal_and_a_gate_that_sees_the_joints(
+    experts: tuple[Path, Path],
+) -> None:
+    """``sac.expert_obs`` adds the goal to the experts' inputs and ``sac.gate_obs`` the joint
+    positions to the gate's: the stage-1 experts load with zero weights from the goal, so every
+    slot acts as its stage-1 expert whatever the goal; the spec records the new inputs."""
+    fall, trot = experts
+    cfg = tiny_cfg(
+        "cotrain",
+        "experts=4",
+        "sac.expert_obs=joint_pos,gravity,ang_vel,lin_vel,phase,goal",
+        'sac.gate_obs=["joint_pos", "gravity", "ang_vel", "lin_vel", "goal"]',
+    )
+    actor, _ = cotrain_actor(cfg, fall, trot)
+    assert actor.spec["expert_index"] == list(range(25))
+    assert actor.spec["gate_index"] == list(range(21)) + [23, 24]
+    obs = probe_obs(8)
+    far = obs.clone()
+    far[:, layout.FIELDS["goal"]] = torch.tensor([4.0, -3.0])
+    for k, src in ((0, fall), (3, trot)):
+        net = load_policy(src)[0].net
+        with torch.no_grad():
+            ref = net(obs[:, layout.EXPERT_SLICE])
+            torch.testing.assert_close(actor.experts.expert(k)(obs), ref, atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(actor.experts.expert(k)(far), ref, atol=1e-5, rtol=1e-5)
+    assert actor.gate_in(obs).shape == (8, 23)
+    with pytest.raises(MelaError, match="sac.gate_obs"):
+        tiny_cfg("cotrain", "sac.gate_obs=height")
+
+
 def test_tiny_cotrain_run_logs_the_gate(tmp_path: Path) -> None:
     fall = shared_run("fall-recovery")  # a trained stage-1 run folder
     trot = shared_run("trotting", SHORT)
@@ -464,6 +494,10 @@ def test_cotrain_init_continues_a_gated_policy_and_checks_its_shape(tmp_path: Pa
         continued_actor(tiny_cfg("cotrain", "experts=8", SHORT), first)
     with pytest.raises(MelaError, match="--init: .* arch 'mela' .* 'moe'"):
         continued_actor(tiny_cfg("cotrain", "experts=4", 'architecture="moe"', SHORT), first)
+    with pytest.raises(MelaError, match=r"sac.expert_obs: .* reads \['joint_pos'.*'phase'\]"):
+        continued_actor(
+            tiny_cfg("cotrain", "experts=4", SHORT, "sac.expert_obs=joint_pos,phase,goal"), first
+        )
 
 
 @pytest.mark.parametrize("arch", ["mela", "moe"])

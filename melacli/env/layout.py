@@ -47,6 +47,23 @@ GATE_DIM = int(GATE_INDEX.size)
 JOINT_POS_SLICE = FIELDS["joint_pos"]
 
 
+def index_of(fields: tuple[str, ...] | list[str]) -> list[int]:
+    """Observation indices of ``fields``, in layout order whatever the order given.
+
+    ``index_of(EXPERT_FIELDS) == list(range(23))``; ``index_of(GATE_FIELDS)`` is ``GATE_INDEX``.
+    """
+    unknown = [f for f in fields if f not in FIELDS]
+    if unknown:
+        raise ValueError(f"unknown observation field {unknown[0]!r}; choose from {list(FIELDS)}")
+    return [i for f, s in FIELDS.items() if f in fields for i in range(s.start, s.stop)]
+
+
+def fields_of(index: list[int]) -> list[str]:
+    """The fields whose every entry ``index`` holds (the inverse of :func:`index_of`)."""
+    held = set(index)
+    return [f for f, s in FIELDS.items() if held >= set(range(s.start, s.stop))]
+
+
 def field_names() -> list[str]:
     """One name per observation entry, e.g. ``joint_pos[3]``, ``gravity[z]``."""
     names: list[str] = []

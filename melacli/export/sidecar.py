@@ -24,7 +24,7 @@ def sidecar(
     meta = src.blob.get("meta", {})
     iface = {k: meta[k] for k in ("observation", "action", "control") if k in meta}
     if len(iface) < 3:
-        iface = describe_interface(src.env_config)
+        iface = describe_interface(src.env_config, src.actor.spec)
     spec = src.actor.spec
     outputs = {"action": "(B, 12) tanh(mean) in [-1, 1]"}
     if with_gate or (fmt == "npz" and src.gated):

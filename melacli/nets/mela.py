@@ -13,7 +13,7 @@ from melacli.env import layout
 from melacli.nets.actor import Actor, ActorOutput, Index, ObsSelect
 from melacli.nets.bank import ExpertBank
 from melacli.nets.gate import GateNet
-from melacli.nets.mlp import LOG_STD_MAX, LOG_STD_MIN, ExpertMLP
+from melacli.nets.mlp import LOG_STD_MAX, LOG_STD_MIN, ExpertMLP, with_inputs
 
 
 class GatedExpertsActor(Actor):
@@ -38,8 +38,13 @@ class GatedExpertsActor(Actor):
         )
         self.gate = GateNet(self.gate_in.size, n_experts, gate_hidden)
 
-    def load_expert(self, n: int, expert: ExpertMLP) -> None:
-        """Copy a stage-1 expert network into slot ``n`` (co-training initialisation)."""
+    def load_expert(self, n: int, expert: ExpertMLP, src_index: list[int] | None = None) -> None:
+        """Copy a stage-1 expert network into slot ``n`` (co-training initialisation).
+
+        ``src_index``: the observation entries ``expert`` reads, when they differ from this
+        actor's expert inputs (a subset: the new inputs start with zero weights)."""
+        if src_index is not None and list(src_index) != self.expert_in.indices:
+            expert = with_inputs(expert, list(src_index), self.expert_in.indices)
         self.experts.load_expert(n, expert)
 
     def gate_weights(self, obs: torch.Tensor) -> torch.Tensor:

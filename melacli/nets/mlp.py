@@ -82,3 +82,30 @@ class ExpertMLP(MLP):
         assert isinstance(last, nn.Linear)
         with torch.no_grad():
             last.bias[act_dim:].fill_(raw_log_std_init(log_std_min, log_std_max))
+
+
+@torch.no_grad()
+def with_inputs(expert: ExpertMLP, src: list[int], dst: list[int]) -> ExpertMLP:
+    """A copy of ``expert`` (which reads ``obs[src]``) that reads ``obs[dst]`` instead.
+
+    Every index of ``src`` must be in ``dst``; the first layer's columns are moved to their
+    indices' new places and the inputs new in ``dst`` get zero weights, so the copy computes
+    exactly the same outputs as ``expert`` whatever those new inputs hold until it is trained.
+    """
+    missing = sorted(set(src) - set(dst))
+    if missing:
+        raise ValueError(f"the expert reads observation entries {missing} the new inputs lack")
+    first = expert.layers[0]
+    assert isinstance(first, nn.Linear)
+    if first.in_features != len(src):
+        raise ValueError(f"the expert has {first.in_features} inputs, not len(src) = {len(src)}")
+    out = ExpertMLP(len(dst), expert.act_dim, expert.hidden)
+    for k, (new, old) in enumerate(zip(out.layers, expert.layers, strict=True)):
+        assert isinstance(new, nn.Linear) and isinstance(old, nn.Linear)
+        if k == 0:
+            new.weight.zero_()
+            new.weight[:, [dst.index(i) for i in src]] = old.weight
+        else:
+            new.weight.copy_(old.weight)
+        new.bias.copy_(old.bias)
+    return out.to(first.weight.device)

@@ -327,7 +327,7 @@ def fit_steering_copies(
         fit = fit_actor(
             expert, icfg, trot_env, seed + slot, sign * cfg.steer_turn, sign * cfg.steer_spin
         )
-        actor.load_expert(slot, expert.net)
+        actor.load_expert(slot, expert.net, expert.expert_in.indices)
         out[f"gate_init/steer_{side}_loss_start"] = fit["imitation/loss_start"]
         out[f"gate_init/steer_{side}_loss_end"] = fit["imitation/loss_end"]
         fitted.append(expert.eval().requires_grad_(False))

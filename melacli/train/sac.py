@@ -53,6 +53,8 @@ def make_actor(cfg: SACConfig, arch: str, n_experts: int = 8, seed: int | None =
         gate_hidden=cfg.gate_hidden,
         log_std_min=cfg.log_std_min,
         log_std_max=cfg.log_std_max,
+        expert_index=cfg.expert_index,
+        gate_index=cfg.gate_index,
         seed=seed,
     )
 

@@ -7,13 +7,16 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from melacli.config import StrictModel
 from melacli.env import layout
 
 Hidden = tuple[Annotated[int, Field(ge=1, le=16384)], ...]
 """Hidden layer sizes: each 1 to 16384 units."""
+
+ObsField = Literal["joint_pos", "gravity", "ang_vel", "lin_vel", "phase", "goal"]
+"""A named part of the observation (:data:`melacli.env.layout.FIELDS`)."""
 
 
 class SACConfig(StrictModel):
@@ -90,6 +93,19 @@ class SACConfig(StrictModel):
     gate_hidden: Hidden = Field(
         default=(128, 128), min_length=1, description="gating network hidden sizes"
     )
+    expert_obs: tuple[ObsField, ...] = Field(
+        default=layout.EXPERT_FIELDS,
+        min_length=1,
+        description="what the experts (and the synthesised network) observe; the paper: all "
+        "but the goal (23 inputs). Stage 2 may add fields the stage-1 experts lacked: their "
+        "weights from those inputs start at zero",
+    )
+    gate_obs: tuple[ObsField, ...] = Field(
+        default=layout.GATE_FIELDS,
+        min_length=1,
+        description="what the gate observes; the paper: gravity, angular and linear velocity "
+        "and the goal (11 inputs)",
+    )
     actor_lr_scale: float = Field(
         default=1.0,
         gt=0,
@@ -121,6 +137,32 @@ class SACConfig(StrictModel):
     )
     fused_adam: bool = Field(default=True, description="use the fused Adam kernel where available")
     device: str = Field(default="cpu", description="torch device: cpu or cuda[:N]")
+
+    @field_validator("expert_obs", "gate_obs", mode="before")
+    @classmethod
+    def _split_names(cls, v: object) -> object:
+        """``--set sac.gate_obs=joint_pos,gravity`` or ``=[joint_pos,gravity]``: a list."""
+        if isinstance(v, str):
+            return [f.strip().strip("'\"") for f in v.strip("[]").split(",") if f.strip()]
+        return v
+
+    @model_validator(mode="after")
+    def _check_obs_fields(self) -> SACConfig:
+        for name in ("expert_obs", "gate_obs"):
+            fields = getattr(self, name)
+            if len(set(fields)) != len(fields):
+                raise ValueError(f"{name} names a field twice: {list(fields)}")
+        return self
+
+    @property
+    def expert_index(self) -> list[int]:
+        """Observation indices the experts read (layout order)."""
+        return layout.index_of(self.expert_obs)
+
+    @property
+    def gate_index(self) -> list[int]:
+        """Observation indices the gate reads (layout order)."""
+        return layout.index_of(self.gate_obs)
 
     @model_validator(mode="after")
     def _check_log_std_bounds(self) -> SACConfig:

@@ -18,6 +18,7 @@ from melacli.checkpoint import (
     read_json,
     resolve_policy_file,
 )
+from melacli.env import layout
 from melacli.env.config import upgrade_env_dict
 from melacli.errors import MelaError
 from melacli.nets import build_actor
@@ -81,6 +82,7 @@ def expert_actor(cfg: PretrainConfig | CotrainConfig, seed: int) -> Any:
         expert_hidden=s.actor_hidden,
         log_std_min=s.log_std_min,
         log_std_max=s.log_std_max,
+        expert_index=s.expert_index,
         seed=seed,
     )
 
@@ -151,6 +153,8 @@ def _new_actor(cfg: CotrainConfig) -> Any:
         gate_hidden=s.gate_hidden,
         log_std_min=s.log_std_min,
         log_std_max=s.log_std_max,
+        expert_index=s.expert_index,
+        gate_index=s.gate_index,
         seed=cfg.train.seed,
     )
 
@@ -186,7 +190,7 @@ def cotrain_actor(
     half = cfg.experts // 2
     for n in range(cfg.experts):
         src = sources["fall-recovery" if n < half else "trotting"][0]
-        actor.load_expert(n, src.net)
+        actor.load_expert(n, src.net, src.expert_in.indices)
     import torch
 
     from melacli.train.gate_init import initialise
@@ -235,6 +239,13 @@ def continued_actor(cfg: CotrainConfig, init: Path) -> tuple[Any, dict[str, Any]
             raise MelaError(
                 f"--init: {init} has {key} {spec.get(key)!r} but this co-training uses "
                 f"{value!r}; continue a policy of the same shape"
+            )
+    for key, name in (("expert_index", "expert_obs"), ("gate_index", "gate_obs")):
+        theirs = list(spec.get(key, []))
+        if theirs != getattr(s, key):
+            raise MelaError(
+                f"sac.{name}: --init {init} reads {layout.fields_of(theirs)} but this "
+                f"co-training sets {list(getattr(s, name))}; set sac.{name} to the policy's"
             )
     check_action_map("init", init, blob, cfg)
     actor = _new_actor(cfg)
