@@ -211,6 +211,33 @@ def test_target_following_path_straight_then_sine() -> None:
     assert s.reset_options(p, 0)["pose"] == "prone"
 
 
+def test_target_following_splits_the_error_into_lag_gain_and_yaw_offset() -> None:
+    """A hand-made follower of note S3's course: 0.6 m behind in x, sideways at half the
+    target's amplitude and 1.6 s late, yaw 10 deg throughout: the figures say exactly that."""
+    from melacli.eval import metrics as em
+
+    s = get_scenario("target-following")
+    p = s.params()
+    t = np.round(np.arange(1, 1001) * 0.04, 10)
+    goal = np.array([s.goal_at(None, float(ti), p, {}) for ti in t])
+    late = np.clip(t - 1.6, 0, None)
+    y = 0.5 * np.array([s.goal_at(None, float(ti), p, {})[1] for ti in late])
+    pos = np.stack([goal[:, 0] - 0.6, y, np.full(len(t), 0.48)], axis=1)
+    rpy = np.zeros((len(t), 3))
+    rpy[:, 2] = math.radians(10.0)
+    tr = em.Trace(data={"time": t, "base_pos": pos, "goal": goal, "rpy": rpy})
+    f = s.extra_metrics(tr, p)
+    assert f["along_track_lag_m"] == pytest.approx(0.6, abs=1e-9)
+    assert f["lateral_gain"] == pytest.approx(0.5, abs=0.02)
+    assert f["lateral_lag_s"] == pytest.approx(1.6, abs=1e-9)
+    assert f["yaw_offset_deg"] == pytest.approx(10.0)
+    assert f["yaw_offset_straight_deg"] == pytest.approx(10.0)
+    rows = t >= p.settle_s
+    assert f["lateral_error_m"] == pytest.approx(np.mean(np.abs(goal[rows, 1] - y[rows])))
+    assert f["lateral_error_m"] > 0.3  # half the amplitude, a quarter-period late
+    assert math.isnan(em.lateral_tracking(t, y, np.zeros(len(t)))[0])
+
+
 def test_variable_speed_target_integrates_the_speeds() -> None:
     s = get_scenario("variable-speed")
     p = s.params(["speeds_m_s=[0.1, 0.4]", "segment_s=2"])

@@ -237,6 +237,31 @@ def distance_error(tr: Trace) -> np.ndarray:
     return np.linalg.norm(tr["goal"] - tr["base_pos"][:, :2], axis=1)
 
 
+def lateral_tracking(
+    t: np.ndarray, y: np.ndarray, y_target: np.ndarray, max_lag_s: float = 6.0
+) -> tuple[float, float]:
+    """How the robot's sideways position follows the target's: (gain, lag_s).
+
+    ``gain`` = std(y) / std(y_target) (1: the full amplitude; NaN if the target does not move
+    sideways); ``lag_s`` = the delay (s, 0..``max_lag_s``) that best aligns y with y_target
+    (largest correlation between y_target and y that many seconds later); NaN with under two
+    rows.
+    """
+    if len(t) < 2 or float(np.std(y_target)) < 1e-9:
+        return float("nan"), float("nan")
+    dt = float(np.median(np.diff(t)))
+    lags = np.arange(0, min(int(round(max_lag_s / dt)), len(t) - 2) + 1)
+    cc = [_correlation(y_target[: len(t) - k], y[k:]) for k in lags]
+    return float(np.std(y) / np.std(y_target)), float(lags[int(np.nanargmax(cc))] * dt)
+
+
+def _correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson correlation of two equal-length signals; -inf where either is constant."""
+    a, b = a - a.mean(), b - b.mean()
+    den = float(np.sqrt(np.dot(a, a) * np.dot(b, b)))
+    return float(np.dot(a, b)) / den if den > 1e-12 else -math.inf
+
+
 def _nanmean(x: np.ndarray) -> float:
     x = np.asarray(x, dtype=np.float64)
     x = x[np.isfinite(x)]

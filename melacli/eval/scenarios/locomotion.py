@@ -221,10 +221,34 @@ class TargetFollowing(Scenario):
         return np.array([p.lead_m + p.speed_m_s * t, y])
 
     def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
+        """The settled distance error (the success figure) and how it splits (note S3, fig.
+        S22C), from ``settle_s`` on unless said: ``along_track_lag_m`` (mean target x - robot
+        x), ``lateral_error_m`` (mean |target y - robot y|), ``lateral_gain`` and
+        ``lateral_lag_s`` (:func:`melacli.eval.metrics.lateral_tracking`), ``yaw_offset_deg``
+        (mean signed yaw from ``settle_s`` on: 0 for a follower that turns left and right
+        alike, the MoE's "offset body yaw" otherwise) and ``yaw_offset_straight_deg`` (the
+        same over the straight part once upright, 2 s to ``straight_s``)."""
         assert isinstance(p, TargetParams)
-        rows = tr["time"] >= p.settle_s
+        nan = float("nan")
+        t = tr["time"]
+        rows = t >= p.settle_s
         err = em.distance_error(tr)[rows]
-        return {"settled_distance_error_m": float(err.mean()) if len(err) else float("nan")}
+        out = {"settled_distance_error_m": float(err.mean()) if len(err) else nan}
+        pos, goal, yaw = tr["base_pos"][rows], tr["goal"][rows], tr["rpy"][rows, 2]
+        gain, lag = em.lateral_tracking(t[rows], pos[:, 1], goal[:, 1])
+        straight = (t >= 2.0) & (t <= p.straight_s)
+        any_rows = bool(rows.any())
+        out |= {
+            "along_track_lag_m": float(np.mean(goal[:, 0] - pos[:, 0])) if any_rows else nan,
+            "lateral_error_m": float(np.mean(np.abs(goal[:, 1] - pos[:, 1]))) if any_rows else nan,
+            "lateral_gain": gain,
+            "lateral_lag_s": lag,
+            "yaw_offset_deg": float(np.degrees(np.mean(yaw))) if any_rows else nan,
+            "yaw_offset_straight_deg": (
+                float(np.degrees(np.mean(tr["rpy"][straight, 2]))) if straight.any() else nan
+            ),
+        }
+        return out
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """The mean distance to the target from settle_s (10 s) on is at most max_error_m
