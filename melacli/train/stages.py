@@ -24,6 +24,7 @@ from melacli.errors import MelaError
 from melacli.nets import build_actor
 from melacli.train.runconfig import CotrainConfig, PretrainConfig
 from melacli.train.runtime import TrainResult
+from melacli.train.sac import make_actor
 from melacli.train.trainer import Reporter, Trainer
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -76,15 +77,8 @@ def _hold(folder: Path, made: bool | None, what: str) -> None:
 
 
 def expert_actor(cfg: PretrainConfig | CotrainConfig, seed: int) -> Any:
-    s = cfg.sac
-    return build_actor(
-        "expert",
-        expert_hidden=s.actor_hidden,
-        log_std_min=s.log_std_min,
-        log_std_max=s.log_std_max,
-        expert_index=s.expert_index,
-        seed=seed,
-    )
+    """A fresh stage-1 expert actor of ``cfg.sac``'s sizes, bounds and inputs (seeded)."""
+    return make_actor(cfg.sac, "expert", seed=seed)
 
 
 @owns_run_folder
@@ -145,18 +139,7 @@ def check_action_map(name: str, path: Path, blob: dict[str, Any], cfg: CotrainCo
 
 def _new_actor(cfg: CotrainConfig) -> Any:
     """A fresh stage-2 actor of ``cfg``'s architecture, sizes and exploration bounds (seeded)."""
-    s = cfg.sac
-    return build_actor(
-        cfg.architecture,
-        n_experts=cfg.experts,
-        expert_hidden=s.actor_hidden,
-        gate_hidden=s.gate_hidden,
-        log_std_min=s.log_std_min,
-        log_std_max=s.log_std_max,
-        expert_index=s.expert_index,
-        gate_index=s.gate_index,
-        seed=cfg.train.seed,
-    )
+    return make_actor(cfg.sac, cfg.architecture, cfg.experts, cfg.train.seed)
 
 
 def cotrain_actor(
