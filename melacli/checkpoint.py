@@ -220,6 +220,10 @@ def describe_interface(
             "expert_input": list(spec.get("expert_index", range(layout.EXPERT_DIM))),
             "gate_input": list(spec.get("gate_index", layout.GATE_INDEX.tolist())),
             "lin_vel_frame": env_cfg.get("lin_vel_frame", "heading"),
+            # trotting's goal ahead along the desired heading (m; env.trot_goal_m), 0: none
+            "trot_goal_m": (
+                float(env_cfg.get("trot_goal_m", 0.0)) if env_cfg.get("task") == "trotting" else 0.0
+            ),
         },
         "action": {
             "dim": layout.ACT_DIM,
@@ -279,6 +283,16 @@ def policy_lin_vel_frame(blob: dict[str, Any]) -> str:
         return str(obs["lin_vel_frame"])
     env = (blob.get("config") or {}).get("env") or {}
     return str(env.get("lin_vel_frame", "heading"))
+
+
+def policy_trot_goal(blob: dict[str, Any]) -> float:
+    """How far ahead along the desired heading a trotting policy saw its goal (m;
+    ``env.trot_goal_m``); 0 for every other policy and for files from before the key."""
+    obs = (blob.get("meta") or {}).get("observation") or {}
+    if "trot_goal_m" in obs:
+        return float(obs["trot_goal_m"])
+    env = (blob.get("config") or {}).get("env") or {}
+    return float(env.get("trot_goal_m", 0.0)) if env.get("task") == "trotting" else 0.0
 
 
 def save_policy(path: Path, actor: torch.nn.Module, meta: dict[str, Any], config: dict) -> None:

@@ -88,6 +88,16 @@ CONFIGS = [
     ("target-following", {**SHORT, "lin_vel_frame": "command"}),
     # goals that move at a speed drawn per episode
     ("target-following", {**SHORT, "goal_motion": [0.2, 0.6], "goal_speed": 0.5}),
+    # heading hold: a goal ahead, a heading error at reset and a reference that turns back
+    (
+        "trotting",
+        {
+            **SHORT,
+            "trot_goal_m": 2.0,
+            "trot_heading_error_deg": 30.0,
+            "gait": {"heading_gain": 2.0},
+        },
+    ),
 ]
 
 

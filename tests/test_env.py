@@ -424,6 +424,52 @@ def test_moving_goal_moves_at_its_drawn_velocity(make_env) -> None:
     assert np.linalg.norm(fixed.goal - g0) < 1e-12
 
 
+def test_heading_hold_goal_ahead_error_and_turning_reference(make_env) -> None:
+    """``trot_heading_error_deg`` draws the desired heading within +-30 deg of the trunk's;
+    ``trot_goal_m`` puts an observed goal 2 m ahead along it, every step, so the goal field
+    reads 2 (cos e, -sin e) for a heading error e; ``gait.heading_gain`` turns the reference
+    by -2 e (cut at 0.5), and the joint-reference term scores that reference."""
+    from melacli.env.rewards import ALPHA
+
+    env = make_env(
+        "trotting",
+        trot_goal_m=2.0,
+        trot_heading_error_deg=30.0,
+        gait={"heading_gain": 2.0},
+        init_joint_noise=0.0,
+    )
+    g = layout.FIELDS["goal"]
+    assert env.mask[g].tolist() == [1.0, 1.0]
+    errors = []
+    for seed in range(20):
+        obs, _ = env.reset(seed=seed)
+        e = env.heading_error()
+        errors.append(e)
+        np.testing.assert_allclose(obs[g], [2 * np.cos(e), -2 * np.sin(e)], atol=1e-5)
+        v = env.desired_velocity()
+        np.testing.assert_allclose(v[:2], 0.3 * np.array([np.cos(env.yaw0), np.sin(env.yaw0)]))
+        assert env.reference_turn() == pytest.approx(float(np.clip(-2.0 * e, -0.5, 0.5)))
+    assert max(np.abs(errors)) <= np.radians(30.0) and np.ptp(errors) > np.radians(30.0)
+    obs, _, _, _, info = env.step(np.zeros(12, np.float32))
+    e = env.heading_error()
+    np.testing.assert_allclose(obs[g], [2 * np.cos(e), -2 * np.sin(e)], atol=1e-5)
+    ref = env.gait.joint_reference(env.phase, env.reference_turn())
+    q = env.physics.joint_pos()
+    want = np.exp(ALPHA["joint_reference"] * np.sum((ref - q) ** 2))
+    assert info["reward_terms"]["joint_reference"] == pytest.approx(want, rel=1e-9)
+    # off (the paper): no goal observed, the trunk's heading, a straight reference
+    plain = make_env("trotting")
+    plain.reset(seed=3)
+    assert plain.mask[g].tolist() == [0.0, 0.0] and plain.heading_error() == 0.0
+    assert plain.reference_turn() == 0.0
+    # target following has its own goal: the trotting options do not touch it
+    tf = make_env("target-following", trot_goal_m=2.0, gait={"heading_gain": 2.0})
+    tf.reset(seed=3, options={"goal": (4.0, 1.0)})
+    tf.step(np.zeros(12, np.float32))
+    np.testing.assert_array_equal(tf.goal, [4.0, 1.0])
+    assert tf.reference_turn() == 0.0
+
+
 def test_goal_motion_range_is_checked() -> None:
     from melacli.env.config import EnvConfig
 

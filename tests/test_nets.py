@@ -130,6 +130,28 @@ def test_with_inputs_moves_columns_and_zeroes_new_inputs() -> None:
         with_inputs(mlp, src, list(range(12)))
 
 
+def test_with_inputs_holds_dropped_inputs_at_fixed_values() -> None:
+    """A 25-input expert (it saw a goal ahead) narrowed to the 23 entries without the goal,
+    with the goal held at (2, 0): the copy computes what the expert computes with the goal at
+    (2, 0) whatever else the observation holds; without values for the goal it is refused."""
+    from melacli.nets.mlp import with_inputs
+
+    mlp = ExpertMLP(25, layout.ACT_DIM, (32, 16))
+    _randomise(mlp, 5)
+    held = layout.goal_ahead(2.0)
+    assert held == {23: 2.0, 24: 0.0}
+    narrow = with_inputs(mlp, list(range(25)), list(range(23)), held)
+    assert narrow.layers[0].weight.shape == (32, 23)
+    obs = _obs(16)
+    on_course = obs.clone()
+    on_course[:, 23], on_course[:, 24] = 2.0, 0.0
+    torch.testing.assert_close(narrow(obs[:, :23]), mlp(on_course), atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(narrow(obs[:, :23]), mlp(obs))  # the goal mattered
+    with pytest.raises(ValueError, match="lack"):
+        with_inputs(mlp, list(range(25)), list(range(23)))
+    assert layout.goal_ahead(0.0) is None
+
+
 def test_load_expert_with_a_narrower_source_index() -> None:
     """A MELA actor whose experts see the goal takes stage-1 experts that did not: the slot
     computes the stage-1 expert's outputs whatever the goal."""

@@ -79,12 +79,20 @@ def _mirror_env_state(env, state: dict) -> None:  # type: ignore[no-untyped-def]
     mujoco.mj_forward(env.model, d)
 
 
-@pytest.mark.parametrize("task", ["trotting", "target-following"])
-def test_the_physics_and_reward_are_mirror_symmetric(task: str) -> None:
+HEADING_HOLD = {"trot_goal_m": 2.0, "trot_heading_error_deg": 30.0, "gait": {"heading_gain": 2.0}}
+
+
+@pytest.mark.parametrize(
+    ("task", "config"),
+    [("trotting", None), ("target-following", None), ("trotting", HEADING_HOLD)],
+)
+def test_the_physics_and_reward_are_mirror_symmetric(task: str, config: dict | None) -> None:
     """From a state and its mirror image, mirrored actions give mirrored observations and the
-    same rewards, step after step."""
-    a_env = gym.make(TASKS[task].env_id).unwrapped
-    b_env = gym.make(TASKS[task].env_id).unwrapped
+    same rewards, step after step (also with the heading hold: goal ahead, turning reference)."""
+    from melacli.env.locomotion import LocomotionEnv
+
+    a_env = LocomotionEnv(task, config) if config else gym.make(TASKS[task].env_id).unwrapped
+    b_env = LocomotionEnv(task, config) if config else gym.make(TASKS[task].env_id).unwrapped
     obs, _ = a_env.reset(seed=3)
     b_env.reset(seed=3)
     rng = np.random.default_rng(1)

@@ -442,6 +442,39 @@ def test_cotrain_actor_with_experts_that_see_the_goal_and_a_gate_that_sees_the_j
         tiny_cfg("cotrain", "sac.gate_obs=height")
 
 
+def test_cotrain_actor_holds_a_heading_holding_trotting_experts_goal_ahead(
+    experts: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """A trotting expert that saw a goal 2 m ahead (``env.trot_goal_m``) loads into the
+    paper's 23 expert inputs as itself with the goal held at (2, 0) (on course), and into
+    inputs with the goal as itself; its meta records the goal ahead."""
+    from melacli.checkpoint import policy_trot_goal
+
+    fall, _ = experts
+    wide = ["sac.expert_obs=joint_pos,gravity,ang_vel,lin_vel,phase,goal", "env.trot_goal_m=2.0"]
+    cfg = tiny_cfg("trotting", *wide)
+    expert = build_actor("expert", expert_hidden=(32, 32), seed=3, expert_index=list(range(25)))
+    meta = make_meta("pretrain", "trotting", cfg.model_dump(mode="json"), expert.spec)
+    assert meta["observation"]["trot_goal_m"] == 2.0
+    (tmp_path / "trot").mkdir()
+    save_policy(tmp_path / "trot" / "policy.pt", expert, meta, cfg.model_dump(mode="json"))
+    assert policy_trot_goal(load_policy(tmp_path / "trot")[1]) == 2.0
+    obs = probe_obs(8)
+    on_course = obs.clone()
+    on_course[:, layout.FIELDS["goal"]] = torch.tensor([2.0, 0.0])
+    with torch.no_grad():
+        want = expert.net(on_course[:, :25])
+        actor, _ = cotrain_actor(tiny_cfg("cotrain", "experts=4"), fall, tmp_path / "trot")
+        assert actor.spec["expert_index"] == list(range(23))
+        torch.testing.assert_close(
+            actor.experts.expert(3)(obs[:, layout.EXPERT_SLICE]), want, atol=1e-5, rtol=1e-5
+        )
+        actor, _ = cotrain_actor(tiny_cfg("cotrain", "experts=4", wide[0]), fall, tmp_path / "trot")
+        torch.testing.assert_close(
+            actor.experts.expert(3)(obs), expert.net(obs[:, :25]), atol=1e-5, rtol=1e-5
+        )
+
+
 def test_tiny_cotrain_run_logs_the_gate(tmp_path: Path) -> None:
     fall = shared_run("fall-recovery")  # a trained stage-1 run folder
     trot = shared_run("trotting", SHORT)

@@ -301,6 +301,17 @@ class BatchStepper:
             out[:, 1] = np.sin(h) * v
         return out
 
+    def _reference_turns(self, yaw: np.ndarray) -> np.ndarray | None:
+        """(n,) the heading-holding reference's turns (``LocomotionEnv.reference_turn`` per
+        env, from the trunk yaws ``yaw`` (n,)); None when the reference is straight."""
+        e0 = self.envs[0]
+        if not e0._heading_gain:
+            return None
+        err = yaw - self._yaw0
+        err = err - (2 * math.pi) * np.round(err / (2 * math.pi))
+        m = e0._heading_turn_max
+        return np.clip(-e0._heading_gain * err, -m, m)
+
     def _goal_dir_body(self, rot: dict[str, np.ndarray], base_xy: np.ndarray) -> np.ndarray:
         """(n, 3) unit vector from the base to the goal in the body frame (heading term)."""
         d = self._goal - base_xy
@@ -484,7 +495,7 @@ class BatchStepper:
         if "foot_placement" in w:
             s.foot_xy = self._foot_xpos[:, :, :2]
         if "joint_reference" in w:
-            s.joint_pos_ref = self.gait.joint_references(phase)
+            s.joint_pos_ref = self.gait.joint_references(phase, self._reference_turns(yaw))
         if "contact_reference" in w:
             s.contact_ref = np.mod(phase[:, None] + PAIR_OFFSET, 1.0) < 0.5
         if "heading" in w:

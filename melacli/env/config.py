@@ -80,6 +80,17 @@ class GaitConfig(StrictModel):
         "gait move at forward_speed on flat ground (1.0: 0.14 m/s at 0.3)",
     )
     swing_height: float = Field(0.08, gt=0.0, le=0.2, description="foot apex height (m)")
+    heading_gain: float = Field(
+        0.0,
+        ge=0.0,
+        le=20.0,
+        description="trotting: the reference turns back towards the desired heading by "
+        "differential stride, turn = -heading_gain * heading error (rad), cut at "
+        "heading_turn_max; 0 keeps the reference straight (the paper)",
+    )
+    heading_turn_max: float = Field(
+        0.5, gt=0.0, le=1.5, description="largest turn of the heading-holding reference"
+    )
     hip_pitch: float = Field(-0.8, description="nominal hip pitch of the stance (rad)")
     knee: float = Field(1.6, description="nominal knee angle of the stance (rad)")
 
@@ -178,6 +189,21 @@ class EnvConfig(StrictModel):
         "initial",
         description="trotting's desired world velocity points along the heading at reset "
         "(initial: turning away costs velocity reward) or the current heading (current)",
+    )
+    trot_goal_m: float = Field(
+        0.0,
+        ge=0.0,
+        le=20.0,
+        description="trotting: a goal this far ahead along the desired heading (m), observed "
+        "(the goal field unmasked) so the expert sees its heading error as the goal's bearing; "
+        "0: no goal (the paper)",
+    )
+    trot_heading_error_deg: float = Field(
+        0.0,
+        ge=0.0,
+        le=90.0,
+        description="trotting: the desired heading at reset is drawn within +- this of the "
+        "trunk's (deg), so training sees heading errors to correct; 0: the trunk's (the paper)",
     )
     lin_vel_frame: LinVelFrame = Field(
         "heading",

@@ -165,10 +165,20 @@ class ReferenceGait:
         q1 = math.atan2(x, -z) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
         return q1, q2
 
-    def joint_references(self, phases: np.ndarray) -> np.ndarray:
+    def joint_references(self, phases: np.ndarray, turns: np.ndarray | None = None) -> np.ndarray:
         """(n, 12) joint references (rad) at ``phases`` (n,) in [0, 1): :meth:`joint_reference`
-        (no turn) over a batch, by the same formulas in numpy."""
+        over a batch, by the same formulas in numpy; ``turns`` (n,): each row's differential
+        stride (no spin), None: straight."""
         phases = np.asarray(phases, dtype=np.float64)
+        if turns is not None:
+            turn = np.asarray(turns, dtype=np.float64)[:, None]
+            left = np.isin(np.arange(4), LEFT_LEGS)[None, :]
+            scale = np.where(left, 1.0 - turn, 1.0 + turn)  # (n, 4)
+            q1, q2 = self._leg_references((phases[:, None] + PAIR_OFFSET[None, :]) % 1.0, scale)
+            out = np.zeros((phases.shape[0], 12))
+            out[:, 1::3] = q1
+            out[:, 2::3] = q2
+            return out
         offsets = np.array([off for off, _ in self._pairs])
         q1, q2 = self._leg_references((phases[:, None] + offsets) % 1.0)  # (n, pairs)
         out = np.zeros((phases.shape[0], 12))
@@ -178,10 +188,13 @@ class ReferenceGait:
                 out[:, 3 * leg + 2] = q2[:, k]
         return out
 
-    def _leg_references(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _leg_references(
+        self, p: np.ndarray, scale: np.ndarray | float = 1.0
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Hip pitch and knee (rad) of legs at leg phases ``p`` (any shape; the results have
-        its shape): the batch form of :meth:`_leg_reference` with scale 1."""
-        half = self.step_length * 1.0 / 2
+        its shape), step lengths scaled by ``scale`` (broadcast with ``p``): the batch form of
+        :meth:`_leg_reference`."""
+        half = self.step_length * scale / 2
         stance = p < 0.5
         s = np.where(stance, p / 0.5, (p - 0.5) / 0.5)
         x = np.where(stance, half - 2 * half * s, -half + 2 * half * (1 - np.cos(np.pi * s)) / 2)

@@ -58,6 +58,15 @@ def index_of(fields: tuple[str, ...] | list[str]) -> list[int]:
     return [i for f, s in FIELDS.items() if f in fields for i in range(s.start, s.stop)]
 
 
+def goal_ahead(distance_m: float) -> dict[int, float] | None:
+    """The goal entries' values for a goal ``distance_m`` straight ahead (``{23: d, 24: 0}``),
+    None for 0: what a trotting expert trained with ``env.trot_goal_m`` sees when on course."""
+    if distance_m <= 0:
+        return None
+    g = FIELDS["goal"].start
+    return {g: float(distance_m), g + 1: 0.0}
+
+
 def fields_of(index: list[int]) -> list[str]:
     """The fields whose every entry ``index`` holds (the inverse of :func:`index_of`)."""
     held = set(index)

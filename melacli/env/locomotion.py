@@ -78,7 +78,16 @@ class LocomotionEnv(gym.Env):
         self.max_steps = int(round(self.cfg.episode_s * self.cfg.policy_hz))
         self.filter = ActionFilter(self.cfg.filter_cutoff_hz, self.cfg.policy_hz)
         self.gait = ReferenceGait(self.cfg.gait)
-        self.mask = layout.mask_for(self.spec_task.obs_fields)
+        self._trotting = self.spec_task.uses_gait and not self.spec_task.uses_goal
+        self.trot_goal_m = 0.0
+        """Trotting's goal ahead along the desired heading (m; ``env.trot_goal_m``), 0: none."""
+        self.set_trot_goal(self.cfg.trot_goal_m)
+        fields = self.spec_task.obs_fields
+        if self.trot_goal_m > 0 and "goal" not in fields:
+            fields = (*fields, "goal")
+        self.mask = layout.mask_for(fields)
+        self._heading_gain = float(self.cfg.gait.heading_gain) if self._trotting else 0.0
+        self._heading_turn_max = float(self.cfg.gait.heading_turn_max)
         self.weights = {k: v for k, v in self.cfg.reward.model_dump().items() if v != 0.0}
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (layout.OBS_DIM,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (layout.ACT_DIM,), np.float32)
@@ -137,6 +146,32 @@ class LocomotionEnv(gym.Env):
         self.lin_vel_frame = frame
         self._command_frame = frame == "command"
 
+    def set_trot_goal(self, distance_m: float) -> None:
+        """Trotting only: place the goal ``distance_m`` ahead along the desired heading from
+        now on, every step (``env.trot_goal_m``; e.g. what a policy was trained with); 0: the
+        goal stays at the start (none)."""
+        self.trot_goal_m = float(distance_m) if self._trotting else 0.0
+
+    def _place_trot_goal(self) -> None:
+        """The trotting goal: ``trot_goal_m`` ahead of the base along the desired heading."""
+        h = self.yaw0 if self._trot_initial_heading else self.physics.yaw()
+        base = self.physics.base_pos()
+        d = self.trot_goal_m
+        self.goal = np.array([base[0] + d * math.cos(h), base[1] + d * math.sin(h)])
+
+    def heading_error(self) -> float:
+        """Trotting: the trunk's yaw minus the desired heading (rad, wrapped to [-pi, pi])."""
+        return math.remainder(self.physics.yaw() - self.yaw0, 2 * math.pi)
+
+    def reference_turn(self) -> float:
+        """The differential-stride turn of the heading-holding reference (``env.gait.
+        heading_gain``): ``-gain * heading_error()``, cut at ``heading_turn_max``; 0 when off
+        (and always outside trotting)."""
+        if not self._heading_gain:
+            return 0.0
+        m = self._heading_turn_max
+        return min(m, max(-m, -self._heading_gain * self.heading_error()))
+
     def _velocity_frame_yaw(self, yaw: float) -> float:
         """Yaw (rad) of the frame the base velocity is observed in: the desired velocity's
         direction in the command frame (when one is desired), else the trunk's ``yaw``."""
@@ -173,6 +208,9 @@ class LocomotionEnv(gym.Env):
                 mode = poses.FALL_POSES[int(rng.integers(len(poses.FALL_POSES)))].name
         yaw = float(opts.get("yaw", rng.uniform(-np.pi, np.pi)))
         self.yaw0 = yaw
+        if self._trotting and self.cfg.trot_heading_error_deg > 0:
+            e = math.radians(self.cfg.trot_heading_error_deg)
+            self.yaw0 = yaw + float(rng.uniform(-e, e))
         noise = self.cfg.init_joint_noise
         self.phase0 = float(opts.get("phase", rng.random()))
         if mode == "gait":
@@ -201,6 +239,8 @@ class LocomotionEnv(gym.Env):
             r = self.cfg.goal_radius * np.sqrt(rng.random())
             ang = rng.uniform(-np.pi, np.pi)
             self.goal = self.physics.base_pos()[:2] + r * np.array([np.cos(ang), np.sin(ang)])
+        elif self.trot_goal_m > 0:
+            self._place_trot_goal()
         else:
             self.goal = self.physics.base_pos()[:2].copy()
         self.goal_vel = np.zeros(2)
@@ -226,6 +266,8 @@ class LocomotionEnv(gym.Env):
         Both env paths call it once a step, after the physics."""
         if self._goal_moves:
             self.goal = self.goal + self.goal_vel * self.period
+        elif self.trot_goal_m > 0:
+            self._place_trot_goal()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
@@ -341,7 +383,11 @@ class LocomotionEnv(gym.Env):
             foot_xy=p.foot_pos()[:, :2] if placement else _ZERO42,
             target_height=self.cfg.target_height,
             swing_height=self.cfg.gait.swing_height,
-            joint_pos_ref=self.gait.joint_reference(phase) if "joint_reference" in w else None,
+            joint_pos_ref=(
+                self.gait.joint_reference(phase, self.reference_turn())
+                if "joint_reference" in w
+                else None
+            ),
             contact_ref=self.gait.contact_reference(phase) if "contact_reference" in w else None,
             goal_dir_body=goal_dir,
             goal_xy=self.goal if "goal_position" in w else None,

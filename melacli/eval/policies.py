@@ -25,6 +25,17 @@ class PolicyFn(Protocol):
         ...
 
 
+def _observed_fields(task: str, trot_goal_m: float = 0.0) -> tuple[str, ...]:
+    """The observation fields a policy of ``task`` saw (all for an unknown task): its task's,
+    with the goal too for a trotting policy that saw a goal ahead (``env.trot_goal_m``)."""
+    from melacli.env.tasks import TASKS
+
+    fields = TASKS[task].obs_fields if task in TASKS else tuple(layout.FIELDS)
+    if trot_goal_m > 0 and "goal" not in fields:
+        fields = (*fields, "goal")
+    return fields
+
+
 class TorchPolicy:
     """A trained actor (run folder or policy.pt): deterministic action ``tanh(mean)``."""
 
@@ -32,19 +43,18 @@ class TorchPolicy:
         import torch
 
         from melacli.checkpoint import load_policy
-        from melacli.env.tasks import TASKS
 
         self._torch = torch
         self.actor, blob = load_policy(path)
         meta = blob.get("meta", {}) or {}
         self.task = str(meta.get("task", "target-following"))
-        fields = TASKS[self.task].obs_fields if self.task in TASKS else tuple(layout.FIELDS)
-        self.mask = layout.mask_for(fields)
+        from melacli.checkpoint import policy_action_map, policy_lin_vel_frame, policy_trot_goal
+
+        self.trot_goal_m = policy_trot_goal(blob)  # its goal ahead (the env adopts it)
+        self.mask = layout.mask_for(_observed_fields(self.task, self.trot_goal_m))
         self.arch = str(blob["actor_spec"]["arch"])
         self.n_experts = int(getattr(self.actor, "n_experts", 1)) if self.arch != "expert" else 0
         self.name = str(path)
-        from melacli.checkpoint import policy_action_map, policy_lin_vel_frame
-
         self.action_map = policy_action_map(blob)  # what its actions mean (the env adopts it)
         self.lin_vel_frame = policy_lin_vel_frame(blob)  # what it observed (the env adopts it)
 
@@ -78,17 +88,16 @@ class ExportedPolicy:
                 f"--policy: {path}: exported policies need melacli.export (load_exported); "
                 "give a run folder, a policy.pt or baseline instead"
             )
-        from melacli.env.tasks import TASKS
 
         self.fn, meta = export.load_exported(path)
         self.task = str((meta or {}).get("task", "target-following"))
-        fields = TASKS[self.task].obs_fields if self.task in TASKS else tuple(layout.FIELDS)
-        self.mask = layout.mask_for(fields)
+        from melacli.checkpoint import policy_action_map, policy_lin_vel_frame, policy_trot_goal
+
+        self.trot_goal_m = policy_trot_goal({"meta": meta or {}})
+        self.mask = layout.mask_for(_observed_fields(self.task, self.trot_goal_m))
         n = int((meta or {}).get("n_experts", 0) or 0)
         self.n_experts = n if n > 1 else 0
         self.name = str(path)
-        from melacli.checkpoint import policy_action_map, policy_lin_vel_frame
-
         self.action_map = policy_action_map({"meta": meta or {}})
         self.lin_vel_frame = policy_lin_vel_frame({"meta": meta or {}})
 

@@ -117,8 +117,8 @@ def npz_equations(arch: str) -> dict[str, str]:
         "convention": "row vectors: a layer is h @ W + b with W of shape (in, out); in column "
         "form that is W^T h + b. relu(x) = max(x, 0). Layers i = 0..L-1, relu after all but "
         "the last.",
-        "inputs": "x_e = obs[expert_input_index] (23 values), x_g = obs[gate_input_index] "
-        "(11 values)",
+        "inputs": "x_e = obs[expert_input_index], x_g = obs[gate_input_index] (the paper: 23 "
+        "and 11 values; observation.expert_input / gate_input list them)",
         "output": "a = tanh(first act_dim (12) entries of the last layer); the other 12 are the "
         "raw log-std of the stochastic policy and are not needed",
         "joint_reference": "q_ref = action_low + (a + 1) / 2 * (action_high - action_low) (rad), "

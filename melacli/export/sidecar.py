@@ -58,14 +58,16 @@ def sidecar(
     if fmt == "onnx":
         doc["onnx"] = {"opset": ONNX_OPSET, "exporter": "torch.onnx (dynamo=False)"}
     if fmt == "npz":
+        n_expert_in = len(spec.get("expert_index", range(23)))
         doc["equations"] = npz_equations(spec["arch"])
         doc["arrays"] = {
             "expert_W{i}": "(N, in_i, out_i) float32, N = 1 for a single expert",
             "expert_b{i}": "(N, out_i) float32",
             "gate_W{i}": "(in_i, out_i) float32 (gated policies)",
             "gate_b{i}": "(out_i,) float32",
-            "expert_input_index": "(23,) int64 indices into obs",
-            "gate_input_index": "(11,) int64 indices into obs (gated policies)",
+            "expert_input_index": f"({n_expert_in},) int64 indices into obs",
+            "gate_input_index": f"({len(spec.get('gate_index', []))},) int64 indices into obs "
+            "(gated policies)",
             "action_low": "(12,) rad",
             "action_high": "(12,) rad",
             "arch": "expert | mela | moe",

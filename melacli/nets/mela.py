@@ -38,13 +38,20 @@ class GatedExpertsActor(Actor):
         )
         self.gate = GateNet(self.gate_in.size, n_experts, gate_hidden)
 
-    def load_expert(self, n: int, expert: ExpertMLP, src_index: list[int] | None = None) -> None:
+    def load_expert(
+        self,
+        n: int,
+        expert: ExpertMLP,
+        src_index: list[int] | None = None,
+        fixed: dict[int, float] | None = None,
+    ) -> None:
         """Copy a stage-1 expert network into slot ``n`` (co-training initialisation).
 
         ``src_index``: the observation entries ``expert`` reads, when they differ from this
-        actor's expert inputs (a subset: the new inputs start with zero weights)."""
+        actor's expert inputs (new inputs start with zero weights; entries these inputs lack
+        are held at their ``fixed`` values, see :func:`melacli.nets.mlp.with_inputs`)."""
         if src_index is not None and list(src_index) != self.expert_in.indices:
-            expert = with_inputs(expert, list(src_index), self.expert_in.indices)
+            expert = with_inputs(expert, list(src_index), self.expert_in.indices, fixed)
         self.experts.load_expert(n, expert)
 
     def gate_weights(self, obs: torch.Tensor) -> torch.Tensor:

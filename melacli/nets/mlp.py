@@ -85,14 +85,19 @@ class ExpertMLP(MLP):
 
 
 @torch.no_grad()
-def with_inputs(expert: ExpertMLP, src: list[int], dst: list[int]) -> ExpertMLP:
+def with_inputs(
+    expert: ExpertMLP, src: list[int], dst: list[int], fixed: dict[int, float] | None = None
+) -> ExpertMLP:
     """A copy of ``expert`` (which reads ``obs[src]``) that reads ``obs[dst]`` instead.
 
-    Every index of ``src`` must be in ``dst``; the first layer's columns are moved to their
-    indices' new places and the inputs new in ``dst`` get zero weights, so the copy computes
-    exactly the same outputs as ``expert`` whatever those new inputs hold until it is trained.
+    The first layer's columns are moved to their indices' new places and the inputs new in
+    ``dst`` get zero weights, so the copy computes exactly the same outputs as ``expert``
+    whatever those new inputs hold until it is trained. An index of ``src`` missing from
+    ``dst`` must have a value in ``fixed``: its column times that value moves into the first
+    layer's bias, so the copy acts as ``expert`` does with that input held there.
     """
-    missing = sorted(set(src) - set(dst))
+    fixed = fixed or {}
+    missing = sorted(set(src) - set(dst) - set(fixed))
     if missing:
         raise ValueError(f"the expert reads observation entries {missing} the new inputs lack")
     first = expert.layers[0]
@@ -104,8 +109,13 @@ def with_inputs(expert: ExpertMLP, src: list[int], dst: list[int]) -> ExpertMLP:
         assert isinstance(new, nn.Linear) and isinstance(old, nn.Linear)
         if k == 0:
             new.weight.zero_()
-            new.weight[:, [dst.index(i) for i in src]] = old.weight
+            kept = [j for j, i in enumerate(src) if i in dst]
+            new.weight[:, [dst.index(src[j]) for j in kept]] = old.weight[:, kept]
+            new.bias.copy_(old.bias)
+            for j, i in enumerate(src):
+                if i not in dst:
+                    new.bias.add_(old.weight[:, j] * fixed[i])
         else:
             new.weight.copy_(old.weight)
-        new.bias.copy_(old.bias)
+            new.bias.copy_(old.bias)
     return out.to(first.weight.device)

@@ -38,6 +38,7 @@ import torch
 from pydantic import Field
 
 from melacli.config import StrictModel
+from melacli.env import layout
 from melacli.env.config import EnvConfig
 
 
@@ -133,7 +134,6 @@ def collect(
     Returns (observations (N, 25) float32, labels (N,) int64: 0 = fall recovery, 1 = trotting).
     Deterministic in ``seed``.
     """
-    from melacli.env import layout
     from melacli.env.locomotion import LocomotionEnv
 
     env = LocomotionEnv(env_cfg.task, env_cfg)
@@ -239,8 +239,6 @@ def fit_skills(
                     f"gate_init.steer: needs 3 copies per group (experts >= 6, got {2 * half}); "
                     "set more experts or gate_init.steer=false"
                 )
-            from melacli.env import layout
-
             goal = x[:, layout.FIELDS["goal"]]
             target = steer_targets(
                 goal, y, half, cfg.steer_deg, cfg.steer_width_deg, cfg.steer_floor, cfg.steer_max
@@ -286,8 +284,10 @@ def initialise(
     fall_recovery: torch.nn.Module,
     trotting: torch.nn.Module,
     seed: int,
+    trot_goal_m: float = 0.0,
 ) -> dict[str, float]:
-    """Apply ``cfg.mode`` to ``actor``'s gate; returns the fit's figures ({} unless 'skills')."""
+    """Apply ``cfg.mode`` to ``actor``'s gate; returns the fit's figures ({} unless 'skills').
+    ``trot_goal_m``: the goal ahead the trotting expert saw in stage 1 (``env.trot_goal_m``)."""
     if cfg.mode == "uniform":
         uniform(actor)
         return {}
@@ -295,7 +295,7 @@ def initialise(
         figures: dict[str, float] = {}
         steering = None
         if cfg.steer and (cfg.steer_turn > 0 or cfg.steer_spin > 0):
-            copies, fit = fit_steering_copies(actor, cfg, env_cfg, trotting, seed)
+            copies, fit = fit_steering_copies(actor, cfg, env_cfg, trotting, seed, trot_goal_m)
             figures |= fit
             steering = copies if cfg.steer_collect else None
         obs, labels = collect(env_cfg, fall_recovery, trotting, cfg, seed, steering)
@@ -304,18 +304,24 @@ def initialise(
 
 
 def fit_steering_copies(
-    actor: Any, cfg: GateInitConfig, env_cfg: EnvConfig, trotting: Any, seed: int
+    actor: Any,
+    cfg: GateInitConfig,
+    env_cfg: EnvConfig,
+    trotting: Any,
+    seed: int,
+    trot_goal_m: float = 0.0,
 ) -> tuple[tuple[Any, Any], dict[str, float]]:
     """Replace trotting copies N/2 and N/2 + 1 by the trotting expert fitted (as in
     :mod:`melacli.train.imitation`) to the reference trot steering left (``+steer_turn``,
     ``+steer_spin``) and right (the negatives); returns the two fitted networks (left,
-    right; eval mode, no gradients) and each fit's start and end loss."""
+    right; eval mode, no gradients) and each fit's start and end loss. The fit's trotting env
+    shows the goal ahead the expert saw in stage 1 (``trot_goal_m``)."""
     import copy
 
     from melacli.train.imitation import ImitationConfig, fit_actor
 
     half = actor.n_experts // 2
-    trot_env = env_cfg.model_copy(update={"task": "trotting"})
+    trot_env = env_cfg.model_copy(update={"task": "trotting", "trot_goal_m": trot_goal_m})
     icfg = ImitationConfig(samples=cfg.steer_samples)
     out: dict[str, float] = {}
     fitted: list[Any] = []
@@ -327,7 +333,9 @@ def fit_steering_copies(
         fit = fit_actor(
             expert, icfg, trot_env, seed + slot, sign * cfg.steer_turn, sign * cfg.steer_spin
         )
-        actor.load_expert(slot, expert.net, expert.expert_in.indices)
+        actor.load_expert(
+            slot, expert.net, expert.expert_in.indices, layout.goal_ahead(trot_goal_m)
+        )
         out[f"gate_init/steer_{side}_loss_start"] = fit["imitation/loss_start"]
         out[f"gate_init/steer_{side}_loss_end"] = fit["imitation/loss_end"]
         fitted.append(expert.eval().requires_grad_(False))

@@ -48,7 +48,8 @@ def collect(
     env_cfg: EnvConfig, cfg: ImitationConfig, seed: int, turn: float = 0.0, spin: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """Replay the reference gait (steering by ``turn`` and ``spin``, see
-    ``ReferenceGait.joint_reference``) with noise; returns (observations (N, 25) float32 as
+    ``ReferenceGait.joint_reference``, plus the env's heading-holding turn
+    ``LocomotionEnv.reference_turn``) with noise; returns (observations (N, 25) float32 as
     the task masks them, target actions (N, 12) in (-1, 1))."""
     from melacli.env.locomotion import LocomotionEnv
 
@@ -61,7 +62,11 @@ def collect(
     episode = 0
     while len(obs_list) < cfg.samples:
         target = np.clip(
-            amap.to_action(gait.joint_reference(env.phase + cfg.lead_s / gait.period, turn, spin)),
+            amap.to_action(
+                gait.joint_reference(
+                    env.phase + cfg.lead_s / gait.period, turn + env.reference_turn(), spin
+                )
+            ),
             -0.995,
             0.995,
         )

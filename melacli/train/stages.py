@@ -15,6 +15,7 @@ from melacli.checkpoint import (
     load_checkpoint,
     load_policy,
     new_run_dir,
+    policy_trot_goal,
     read_json,
     resolve_policy_file,
 )
@@ -172,8 +173,11 @@ def cotrain_actor(
     actor = _new_actor(cfg)
     half = cfg.experts // 2
     for n in range(cfg.experts):
-        src = sources["fall-recovery" if n < half else "trotting"][0]
-        actor.load_expert(n, src.net, src.expert_in.indices)
+        src, blob = sources["fall-recovery" if n < half else "trotting"]
+        # a trotting expert that saw a goal ahead acts, without the goal, as if on course
+        actor.load_expert(
+            n, src.net, src.expert_in.indices, layout.goal_ahead(policy_trot_goal(blob))
+        )
     import torch
 
     from melacli.train.gate_init import initialise
@@ -186,6 +190,7 @@ def cotrain_actor(
         sources["fall-recovery"][0],
         sources["trotting"][0],
         cfg.train.seed,
+        policy_trot_goal(sources["trotting"][1]),
     )
     meta = {
         "init": {
