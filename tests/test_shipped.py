@@ -47,6 +47,7 @@ def test_shipped_policy_stays_upright_in_a_short_rollout(name: str, pose: str) -
     env = LocomotionEnv(name, {"episode_s": 3.0})
     env.mask = np.ones_like(env.mask)
     env.set_action_map(pol.action_map)
+    env.set_trot_goal(pol.trot_goal_m)  # as mela eval does: the goal ahead it was trained with
     obs, _ = env.reset(seed=7, options={"pose": pose, "yaw": 0.0})
     x0 = env.physics.base_pos()[0]
     for _ in range(env.max_steps):
