@@ -50,8 +50,9 @@ def test_quick_fall_recovery_preset_learns_to_stand_up(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_quick_trotting_preset_learns_to_trot(tmp_path: Path) -> None:
-    """The quick trotting preset (reference initialisation, then SAC; ~20 min) trots on flat
-    ground: no fall, at least 0.2 m/s forward, diagonal feet in phase."""
+    """The quick trotting preset (reference initialisation, then SAC; ~25 min) trots on flat
+    ground: no fall, at least 0.2 m/s forward, diagonal feet in phase, and holds its heading
+    (two seeds of the preset: 6.7 and 4.3 deg mean drift over 20 s; 15 deg is the issue's bar)."""
     from melacli.eval.runner import evaluate
 
     torch.set_num_threads(1)
@@ -63,6 +64,7 @@ def test_quick_trotting_preset_learns_to_trot(tmp_path: Path) -> None:
     assert sc["metrics"]["falls"]["total"] == 0
     assert sc["metrics"]["forward_speed_m_s"]["mean"] >= 0.2
     assert sc["metrics"]["diagonal_corr"]["mean"] >= 0.5
+    assert sc["metrics"]["heading_drift_abs_deg"]["mean"] < 15.0
 
 
 @pytest.mark.slow
