@@ -204,21 +204,26 @@ def test_turning_reference_scales_the_stride_per_side() -> None:
 def test_steering_copies_are_fitted_to_the_turning_references(one_torch_thread) -> None:
     """With steer_turn, trotting copies N/2 and N/2+1 act like the left / right turning
     reference and no longer like the trotting expert; the other copies are untouched."""
+    from melacli.checkpoint import policy_trot_goal
+    from melacli.env import layout
+
     cfg = load_run_config("cotrain", "quick").env
-    tr, _ = load_policy("trotting")
-    actor = _mela(6)
-    for n in range(8):
-        actor.load_expert(n, tr.net)
+    tr, blob = load_policy("trotting")
+    ahead = policy_trot_goal(blob)  # the shipped expert saw a goal ahead (heading hold)
+    actor = build_actor("mela", n_experts=8, seed=6, expert_index=list(range(23)))
+    for n in range(8):  # the paper's 23 expert inputs: the goal held on course
+        actor.load_expert(n, tr.net, tr.expert_in.indices, layout.goal_ahead(ahead))
     g = gi.GateInitConfig(mode="skills", steer=True, steer_turn=1.0, steer_samples=400)
-    (left, right), fit = gi.fit_steering_copies(actor, g, cfg, tr, seed=0)
+    (left, right), fit = gi.fit_steering_copies(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
     assert fit["gate_init/steer_left_loss_end"] < fit["gate_init/steer_left_loss_start"]
     bank = actor.experts
     assert not torch.equal(bank.weights[0][4], bank.weights[0][6])
     assert not torch.equal(bank.weights[0][4], bank.weights[0][5])
     assert torch.equal(bank.weights[0][6], bank.weights[0][7])
-    # the returned networks are the copies now in slots 4 and 5
-    assert torch.equal(left.net.layers[0].weight.T, bank.weights[0][4])
-    assert torch.equal(right.net.layers[0].weight.T, bank.weights[0][5])
+    # the returned networks are the copies now in slots 4 and 5 (their goal columns folded)
+    keep = list(range(23))
+    assert torch.equal(left.net.layers[0].weight.T[keep], bank.weights[0][4])
+    assert torch.equal(right.net.layers[0].weight.T[keep], bank.weights[0][5])
     assert not any(p.requires_grad for p in right.parameters())
 
 

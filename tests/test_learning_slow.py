@@ -92,8 +92,9 @@ def test_quick_cotrain_preset_keeps_the_gate_spread_and_gets_up_and_trots(tmp_pa
     flat = evaluate(
         "flat", str(res.run_dir), 4, 1, 0, ["pose=prone", "episode_s=12"], tmp_path / "eval"
     ).summary["scenarios"]["flat"]
-    # the shipped policy of this preset: posture restored in 1.7-3.2 s, trotting resumed
-    # 0.6-1.6 s later, upright at the end, 0.09-0.13 m/s, in 4/4 such episodes
+    # the shipped policy (this preset at 865da16): posture restored in 1.7-3.2 s, trotting
+    # resumed 0.6-1.6 s later, upright at the end, 0.09-0.13 m/s, in 4/4 such episodes; this
+    # version's preset stood up in 27/27 fall poses (restore 0.40 s) in its seed-0 run
     ok = [
         e["restore_s"] is not None
         and e["resume_s"] is not None
