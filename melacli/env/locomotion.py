@@ -23,7 +23,7 @@ from melacli.env.gait import ReferenceGait
 from melacli.env.motor import MotorModel
 from melacli.env.physics import Physics, quat_to_mat, rot_z, yaw_of
 from melacli.env.randomize import Randomizer
-from melacli.env.tasks import default_env_config_dict, get_task
+from melacli.env.tasks import default_env_config_dict, get_task, observed_fields
 
 
 def load_model(path: str | None = None) -> mujoco.MjModel:
@@ -82,10 +82,7 @@ class LocomotionEnv(gym.Env):
         self.trot_goal_m = 0.0
         """Trotting's goal ahead along the desired heading (m; ``env.trot_goal_m``), 0: none."""
         self.set_trot_goal(self.cfg.trot_goal_m)
-        fields = self.spec_task.obs_fields
-        if self.trot_goal_m > 0 and "goal" not in fields:
-            fields = (*fields, "goal")
-        self.mask = layout.mask_for(fields)
+        self.mask = layout.mask_for(observed_fields(self.spec_task.name, self.trot_goal_m))
         self._heading_gain = float(self.cfg.gait.heading_gain) if self._trotting else 0.0
         self._heading_turn_max = float(self.cfg.gait.heading_turn_max)
         self.weights = {k: v for k, v in self.cfg.reward.model_dump().items() if v != 0.0}

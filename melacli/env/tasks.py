@@ -118,6 +118,21 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
+def observed_fields(task: str, trot_goal_m: float = 0.0) -> tuple[str, ...]:
+    """The observation fields a ``task`` env leaves unmasked (every field for an unknown
+    task): its own, plus the goal for trotting with a goal ahead (``env.trot_goal_m`` > 0)."""
+    if task not in TASKS:
+        from melacli.env.layout import FIELDS
+
+        return tuple(FIELDS)
+    spec = TASKS[task]
+    fields = spec.obs_fields
+    trotting = spec.uses_gait and not spec.uses_goal
+    if trotting and trot_goal_m > 0 and "goal" not in fields:
+        fields = (*fields, "goal")
+    return fields
+
+
 def get_task(name: str) -> TaskSpec:
     """Look up a task; unknown names raise a one-line error listing the choices."""
     from melacli.errors import MelaError

@@ -9,6 +9,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from melacli.env import layout
+from melacli.env.tasks import observed_fields
 from melacli.errors import MelaError
 
 
@@ -25,33 +26,25 @@ class PolicyFn(Protocol):
         ...
 
 
-def _observed_fields(task: str, trot_goal_m: float = 0.0) -> tuple[str, ...]:
-    """The observation fields a policy of ``task`` saw (all for an unknown task): its task's,
-    with the goal too for a trotting policy that saw a goal ahead (``env.trot_goal_m``)."""
-    from melacli.env.tasks import TASKS
-
-    fields = TASKS[task].obs_fields if task in TASKS else tuple(layout.FIELDS)
-    if trot_goal_m > 0 and "goal" not in fields:
-        fields = (*fields, "goal")
-    return fields
-
-
 class TorchPolicy:
     """A trained actor (run folder or policy.pt): deterministic action ``tanh(mean)``."""
 
     def __init__(self, path: str | Path) -> None:
         import torch
 
-        from melacli.checkpoint import load_policy
+        from melacli.checkpoint import (
+            load_policy,
+            policy_action_map,
+            policy_lin_vel_frame,
+            policy_trot_goal,
+        )
 
         self._torch = torch
         self.actor, blob = load_policy(path)
         meta = blob.get("meta", {}) or {}
         self.task = str(meta.get("task", "target-following"))
-        from melacli.checkpoint import policy_action_map, policy_lin_vel_frame, policy_trot_goal
-
         self.trot_goal_m = policy_trot_goal(blob)  # its goal ahead (the env adopts it)
-        self.mask = layout.mask_for(_observed_fields(self.task, self.trot_goal_m))
+        self.mask = layout.mask_for(observed_fields(self.task, self.trot_goal_m))
         self.arch = str(blob["actor_spec"]["arch"])
         self.n_experts = int(getattr(self.actor, "n_experts", 1)) if self.arch != "expert" else 0
         self.name = str(path)
@@ -94,7 +87,7 @@ class ExportedPolicy:
         from melacli.checkpoint import policy_action_map, policy_lin_vel_frame, policy_trot_goal
 
         self.trot_goal_m = policy_trot_goal({"meta": meta or {}})
-        self.mask = layout.mask_for(_observed_fields(self.task, self.trot_goal_m))
+        self.mask = layout.mask_for(observed_fields(self.task, self.trot_goal_m))
         n = int((meta or {}).get("n_experts", 0) or 0)
         self.n_experts = n if n > 1 else 0
         self.name = str(path)
