@@ -98,6 +98,8 @@ CONFIGS = [
             "gait": {"heading_gain": 2.0},
         },
     ),
+    # target following's reference turning towards its (moving) goal
+    ("target-following", {**SHORT, "goal_motion": [0.2, 0.6], "gait": {"heading_gain": 2.0}}),
 ]
 
 

@@ -3,6 +3,8 @@ termination, divergence, reset options."""
 
 from __future__ import annotations
 
+import math
+
 import warnings
 
 import gymnasium as gym
@@ -462,12 +464,20 @@ def test_heading_hold_goal_ahead_error_and_turning_reference(make_env) -> None:
     plain.reset(seed=3)
     assert plain.mask[g].tolist() == [0.0, 0.0] and plain.heading_error() == 0.0
     assert plain.reference_turn() == 0.0
-    # target following has its own goal: the trotting options do not touch it
+    # target following has its own goal: trot_goal_m does not touch it, and the heading gain
+    # turns the reference towards that goal (the bearing), straight within goal_reached
     tf = make_env("target-following", trot_goal_m=2.0, gait={"heading_gain": 2.0})
-    tf.reset(seed=3, options={"goal": (4.0, 1.0)})
+    tf.reset(seed=3, options={"goal": (4.0, 1.0), "pose": "gait"})
     tf.step(np.zeros(12, np.float32))
     np.testing.assert_array_equal(tf.goal, [4.0, 1.0])
-    assert tf.reference_turn() == 0.0
+    base = tf.physics.base_pos()
+    bearing = np.arctan2(1.0 - base[1], 4.0 - base[0])
+    e = math.remainder(tf.physics.yaw() - bearing, 2 * math.pi)
+    assert tf.heading_error() == pytest.approx(e, abs=1e-12)
+    assert tf.reference_turn() == pytest.approx(float(np.clip(-2.0 * e, -0.5, 0.5)), abs=1e-12)
+    tf.goal = base[:2] + np.array([0.0, 0.25])  # 90 deg to the left, but within 0.3 m
+    assert tf.heading_error() == 0.0 and tf.reference_turn() == 0.0
+    assert make_env("target-following").reference_turn() == 0.0  # the paper: straight
 
 
 def test_goal_motion_range_is_checked() -> None:

@@ -101,6 +101,35 @@ def test_resume_time_from_forward_speed() -> None:
     assert em.resume_time(tr, 0.04) == pytest.approx(DT * 38 - 0.04)
 
 
+def test_fall_recoveries_per_fall_medians_and_share() -> None:
+    n = 150
+    tilt = np.zeros(n)
+    tilt[20:30] = math.radians(80)  # fall 1 at row 20 (t = 0.84 s), upright from row 30 (1.24 s)
+    tilt[60:70] = math.radians(80)  # fall 2 at row 60 (t = 2.44 s), upright from row 75 (3.04 s)
+    tilt[70:75] = math.radians(40)
+    tilt[120:] = math.radians(80)  # fall 3 at row 120 (t = 4.84 s): never recovered
+    # trotting: (FL, HR) from row 36, (FR, HL) from row 44 (t = 1.8 s); after fall 2, pattern
+    # restarted at row 80: (FR, HL) dominates again at row 88 (t = 3.56 s)
+    c = trot_contacts(n, start=36)
+    c[75:80] = True
+    c[80:] = trot_contacts(n - 80, start=0)
+    tr = trace(n, tilt=tilt, foot_contact=c)
+    assert em.fall_times(tr) == pytest.approx([0.84, 2.44, 4.84])
+    rec = em.fall_recoveries(tr)
+    # restores 0.4 and 0.6 s; resumes 1.8 - 1.24 = 0.56 and 3.56 - 3.04 = 0.52 s
+    assert rec["fall_restore_s"] == pytest.approx(0.5)
+    assert rec["fall_resume_s"] == pytest.approx(0.54)
+    assert rec["fall_recover_s"] == pytest.approx((0.96 + 1.12) / 2)
+    assert rec["falls_recovered"] == pytest.approx(2 / 3)
+    no_trot = em.fall_recoveries(tr, trots=False)
+    assert no_trot["falls_recovered"] == pytest.approx(2 / 3)
+    assert math.isnan(no_trot["fall_resume_s"])
+    quiet = em.fall_recoveries(trace(50))
+    assert all(math.isnan(v) for v in quiet.values())
+    m = em.episode_metrics(tr, None, tracks_target=False)
+    assert m["falls"] == 3 and m["falls_recovered"] == pytest.approx(2 / 3)
+
+
 def test_torque_saturation_share_and_peaks() -> None:
     tau = np.zeros((10, 12))
     tau[:5, 0] = 99.0  # 0.99 x 100 Nm: saturated

@@ -84,7 +84,12 @@ HEADING_HOLD = {"trot_goal_m": 2.0, "trot_heading_error_deg": 30.0, "gait": {"he
 
 @pytest.mark.parametrize(
     ("task", "config"),
-    [("trotting", None), ("target-following", None), ("trotting", HEADING_HOLD)],
+    [
+        ("trotting", None),
+        ("target-following", None),
+        ("trotting", HEADING_HOLD),
+        ("target-following", {"gait": {"heading_gain": 2.0}}),
+    ],
 )
 def test_the_physics_and_reward_are_mirror_symmetric(task: str, config: dict | None) -> None:
     """From a state and its mirror image, mirrored actions give mirrored observations and the

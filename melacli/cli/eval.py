@@ -17,6 +17,10 @@ ROWS: tuple[tuple[str, str], ...] = (
     ("falls", "falls (count)"),
     ("restore_s", "time to restore posture (s)"),
     ("resume_s", "time to resume trotting (s)"),
+    ("fall_restore_s", "after a fall: time to restore posture (s)"),
+    ("fall_resume_s", "after a fall: then time to resume trotting (s)"),
+    ("fall_recover_s", "after a fall: time to trotting again (s)"),
+    ("falls_recovered", "share of falls recovered"),
     ("forward_speed_m_s", "forward speed (m/s)"),
     ("yaw_rate_rad_s", "|yaw rate| (rad/s)"),
     ("heading_error_deg", "heading error to target (deg)"),
@@ -39,11 +43,12 @@ def scenario_table(name: str, s: dict[str, Any]) -> Any:
     """A rich table of one scenario's summary entry."""
     lo, hi = s["success_ci95"]
     rate = s["success_rate"] or 0.0
-    rows: list[tuple[str, str, str, str, str, str]] = [
+    rows: list[tuple[str, ...]] = [
         (
             "success",
             f"{s['successes']}/{s['episodes']} = {rate:.0%}",
             f"95% CI [{lo:.0%}, {hi:.0%}]",
+            "",
             "",
             "",
             str(s["episodes"]),
@@ -62,9 +67,10 @@ def scenario_table(name: str, s: dict[str, Any]) -> Any:
         label = labels.get(key, key)
         if key == "falls":
             label = f"falls (total {m.get('total', 0)})"
-        rows.append((label, *(_cell(m[k]) for k in ("mean", "std", "min", "max")), str(m["n"])))
+        cells = (_cell(m.get(k)) for k in ("mean", "median", "std", "min", "max"))
+        rows.append((label, *cells, str(m["n"])))
     title = f"{name}: {s['description']}"
-    return table(title, ["metric", "mean", "std", "min", "max", "n"], rows)
+    return table(title, ["metric", "mean", "median", "std", "min", "max", "n"], rows)
 
 
 DEFAULT_POLICY = "mela"

@@ -301,14 +301,22 @@ class BatchStepper:
             out[:, 1] = np.sin(h) * v
         return out
 
-    def _reference_turns(self, yaw: np.ndarray) -> np.ndarray | None:
+    def _reference_turns(self, yaw: np.ndarray, base_xy: np.ndarray) -> np.ndarray | None:
         """(n,) the heading-holding reference's turns (``LocomotionEnv.reference_turn`` per
-        env, from the trunk yaws ``yaw`` (n,)); None when the reference is straight."""
+        env, from the trunk yaws ``yaw`` (n,) and positions ``base_xy`` (n, 2)); None when the
+        reference is straight."""
         e0 = self.envs[0]
         if not e0._heading_gain:
             return None
-        err = yaw - self._yaw0
+        if self.task.uses_goal:
+            d = self._goal - base_xy
+            err = yaw - np.arctan2(d[:, 1], d[:, 0])
+            near = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= self.cfg.goal_reached**2
+        else:
+            err, near = yaw - self._yaw0, None
         err = err - (2 * math.pi) * np.round(err / (2 * math.pi))
+        if near is not None:
+            err = np.where(near, 0.0, err)
         m = e0._heading_turn_max
         return np.clip(-e0._heading_gain * err, -m, m)
 
@@ -495,7 +503,7 @@ class BatchStepper:
         if "foot_placement" in w:
             s.foot_xy = self._foot_xpos[:, :, :2]
         if "joint_reference" in w:
-            s.joint_pos_ref = self.gait.joint_references(phase, self._reference_turns(yaw))
+            s.joint_pos_ref = self.gait.joint_references(phase, self._reference_turns(yaw, base_xy))
         if "contact_reference" in w:
             s.contact_ref = np.mod(phase[:, None] + PAIR_OFFSET, 1.0) < 0.5
         if "heading" in w:

@@ -84,9 +84,10 @@ class GaitConfig(StrictModel):
         0.0,
         ge=0.0,
         le=20.0,
-        description="trotting: the reference turns back towards the desired heading by "
-        "differential stride, turn = -heading_gain * heading error (rad), cut at "
-        "heading_turn_max; 0 keeps the reference straight (the paper)",
+        description="the reference turns by differential stride, turn = -heading_gain * "
+        "heading error (rad), cut at heading_turn_max: trotting back towards the desired "
+        "heading, target following towards the goal (straight within goal_reached); 0 keeps "
+        "the reference straight (the paper)",
     )
     heading_turn_max: float = Field(
         0.5, gt=0.0, le=1.5, description="largest turn of the heading-holding reference"

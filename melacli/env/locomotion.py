@@ -83,7 +83,7 @@ class LocomotionEnv(gym.Env):
         """Trotting's goal ahead along the desired heading (m; ``env.trot_goal_m``), 0: none."""
         self.set_trot_goal(self.cfg.trot_goal_m)
         self.mask = layout.mask_for(observed_fields(self.spec_task.name, self.trot_goal_m))
-        self._heading_gain = float(self.cfg.gait.heading_gain) if self._trotting else 0.0
+        self._heading_gain = float(self.cfg.gait.heading_gain) if self.spec_task.uses_gait else 0.0
         self._heading_turn_max = float(self.cfg.gait.heading_turn_max)
         self.weights = {k: v for k, v in self.cfg.reward.model_dump().items() if v != 0.0}
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (layout.OBS_DIM,), np.float32)
@@ -157,13 +157,21 @@ class LocomotionEnv(gym.Env):
         self.goal = np.array([base[0] + d * math.cos(h), base[1] + d * math.sin(h)])
 
     def heading_error(self) -> float:
-        """Trotting: the trunk's yaw minus the desired heading (rad, wrapped to [-pi, pi])."""
+        """The trunk's yaw minus the desired heading (rad, wrapped to [-pi, pi]): trotting's
+        desired heading; in target following the bearing of the goal, and 0 within
+        ``env.goal_reached`` of it (where the desired velocity is the goal's own)."""
+        if self.spec_task.uses_goal:
+            p = self.physics.base_pos()
+            dx, dy = float(self.goal[0] - p[0]), float(self.goal[1] - p[1])
+            if dx * dx + dy * dy <= self.cfg.goal_reached**2:
+                return 0.0
+            return math.remainder(self.physics.yaw() - math.atan2(dy, dx), 2 * math.pi)
         return math.remainder(self.physics.yaw() - self.yaw0, 2 * math.pi)
 
     def reference_turn(self) -> float:
         """The differential-stride turn of the heading-holding reference (``env.gait.
         heading_gain``): ``-gain * heading_error()``, cut at ``heading_turn_max``; 0 when off
-        (and always outside trotting)."""
+        (and always in fall recovery, which has no reference gait)."""
         if not self._heading_gain:
             return 0.0
         m = self._heading_turn_max

@@ -23,6 +23,9 @@ Definitions (``dt`` = policy period, 0.04 s):
   (b) forward speed recovered: the first row whose trailing one-gait-period mean of the forward
   speed (heading frame), over rows at or after ``t_r`` only, reaches ``RESUME_SPEED_FRAC`` (50 %)
   of the reference speed. The time is that row's ``time - t_r``; None if neither happens.
+- **fall recovery** (per fall, any scenario): each fall row ``t_f`` is taken as a disturbance:
+  the time to restore posture from ``t_f``, then the time to resume trotting from that restore;
+  an episode reports the medians over its falls and the share of falls recovered.
 - **torque saturation share**: fraction of (joint, policy-step) samples with
   ``|tau| >= 0.99 * limit``; the torque is the actuator force at the end of each 40 ms step.
 - **peak roll / pitch** (deg): max of ``|roll|`` and ``|pitch|``, over the episode, or from the
@@ -119,20 +122,66 @@ def fallen(tr: Trace) -> np.ndarray:
     return (tr["tilt"] > math.radians(FALLEN_TILT_DEG)) | tr["trunk_contact"].astype(bool)
 
 
-def fall_count(tr: Trace) -> int:
-    """Falls: rows where the robot becomes *fallen* having been *upright* since the start or
-    since its last fall (hysteresis: a tilt wavering around 60 deg is one fall; a start in a
-    fall pose is not a fall)."""
+def fall_times(tr: Trace) -> list[float]:
+    """Times (s) of the falls: rows where the robot becomes *fallen* having been *upright* since
+    the start or since its last fall (hysteresis: a tilt wavering around 60 deg is one fall; a
+    start in a fall pose is not a fall)."""
     f, u = fallen(tr), upright(tr)
     armed = not tr.started_fallen
-    n = 0
-    for fi, ui in zip(f.tolist(), u.tolist()):
+    out: list[float] = []
+    for ti, fi, ui in zip(tr["time"].tolist(), f.tolist(), u.tolist()):
         if fi and armed:
-            n += 1
+            out.append(float(ti))
             armed = False
         elif ui:
             armed = True
-    return n
+    return out
+
+
+def fall_count(tr: Trace) -> int:
+    """Falls (:func:`fall_times`)."""
+    return len(fall_times(tr))
+
+
+def fall_recoveries(tr: Trace, trots: bool = True) -> dict[str, float]:
+    """How the episode's falls were recovered, each fall taken as a disturbance at its own
+    time: ``fall_restore_s``, the median over the falls of the time to restore posture from
+    the fall row; ``fall_resume_s``, the median time from that restore to trotting resumed
+    (``trots`` only); ``fall_recover_s``, the median of their sum (fall to trotting again);
+    ``falls_recovered``, the share of falls whose posture was restored (and, with ``trots``,
+    trotting resumed) before the episode ended. NaN where the episode has no fall; a fall
+    never recovered is left out of the medians but counts against the share."""
+    nan = float("nan")
+    times = fall_times(tr)
+    if not times:
+        return {"fall_restore_s": nan, "fall_resume_s": nan, "fall_recover_s": nan,
+                "falls_recovered": nan}
+    restores, resumes, totals = [], [], []
+    ok = 0
+    for t_f in times:
+        r = restore_time(tr, t_f)
+        if r is None:
+            continue
+        restores.append(r)
+        if not trots:
+            ok += 1
+            continue
+        g = resume_time(tr, t_f + r)
+        if g is None:
+            continue
+        ok += 1
+        resumes.append(g)
+        totals.append(r + g)
+
+    def med(x: list[float]) -> float:
+        return float(np.median(x)) if x else nan
+
+    return {
+        "fall_restore_s": med(restores),
+        "fall_resume_s": med(resumes) if trots else nan,
+        "fall_recover_s": med(totals) if trots else nan,
+        "falls_recovered": ok / len(times),
+    }
 
 
 def ends_upright(tr: Trace, last_s: float = 1.0) -> bool:
@@ -295,6 +344,8 @@ def episode_metrics(
         if restore is not None and trots:
             resume = resume_time(tr, t_disturb + restore)
     roll, pitch = peak_roll_pitch(tr) if len(tr) else (float("nan"), float("nan"))
+    nan = float("nan")
+    rec = fall_recoveries(tr, trots) if len(tr) else {}
     return {
         "falls": fall_count(tr) if len(tr) else 0,
         "disturbance_s": t_disturb,
@@ -311,7 +362,12 @@ def episode_metrics(
         "torque_saturation": torque_saturation(tr),
         "return": float(np.sum(tr["reward"])) if len(tr) else 0.0,
         "ends_upright": ends_upright(tr) if len(tr) else False,
+        **{k: rec.get(k, nan) for k in FALL_RECOVERY_KEYS},
     }
+
+
+FALL_RECOVERY_KEYS = ("fall_restore_s", "fall_resume_s", "fall_recover_s", "falls_recovered")
+"""The per-episode fall figures of :func:`fall_recoveries`, in every episode's metrics."""
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:

@@ -25,9 +25,10 @@ def _stats(values: list[Any]) -> dict[str, float | int | None]:
     )
     x = x[np.isfinite(x)]
     if x.size == 0:
-        return {"mean": None, "std": None, "min": None, "max": None, "n": 0}
+        return {"mean": None, "median": None, "std": None, "min": None, "max": None, "n": 0}
     return {
         "mean": float(x.mean()),
+        "median": float(np.median(x)),
         "std": float(x.std()),
         "min": float(x.min()),
         "max": float(x.max()),
