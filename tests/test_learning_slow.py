@@ -92,14 +92,15 @@ def test_quick_cotrain_preset_keeps_the_gate_spread_and_gets_up_and_trots(tmp_pa
     flat = evaluate(
         "flat", str(res.run_dir), 4, 1, 0, ["pose=prone", "episode_s=12"], tmp_path / "eval"
     ).summary["scenarios"]["flat"]
-    # the shipped policy (this preset at 865da16): posture restored in 1.7-3.2 s, trotting
-    # resumed 0.6-1.6 s later, upright at the end, 0.09-0.13 m/s, in 4/4 such episodes; this
-    # version's preset stood up in 27/27 fall poses (restore 0.40 s) in its seed-0 run
+    # this preset's seed-0 run (co-nA, at 35b6400) in these 4 episodes: posture restored in
+    # 0.24 s, trotting resumed 0.52-1.2 s later, upright at the end, 0.35-0.40 m/s; its gate
+    # ended at entropy 1.02 of 2.08 nats, top share 0.56 (the policy shipped before, the old
+    # preset at 865da16: restored in 1.7-3.2 s, 0.09-0.13 m/s)
     ok = [
         e["restore_s"] is not None
         and e["resume_s"] is not None
         and e["ends_upright"]
-        and e["forward_speed_m_s"] >= 0.08
+        and e["forward_speed_m_s"] >= 0.15
         for e in flat["per_episode"]
     ]
     assert sum(ok) >= 3
