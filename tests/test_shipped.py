@@ -126,3 +126,24 @@ def test_eval_without_policy_uses_the_shipped_mela_policy(tmp_path: Path) -> Non
     summary = json.loads((out / "summary.json").read_text())
     assert summary["policy"]["arch"] == "mela"
     assert summary["policy"]["spec"].endswith("mela.pt") or summary["policy"]["spec"] == "mela"
+
+
+def test_robust_preset_continues_the_shipped_mela_policy() -> None:
+    """``mela cotrain --preset robust`` works as typed: its inputs, shape and action mapping are
+    the shipped ``mela`` policy's, and the continued actor acts as that policy does."""
+    if "mela" not in policies.available():
+        pytest.skip("no shipped mela policy in this install")
+    import torch
+
+    from melacli.env import layout
+    from melacli.train.runconfig import load_run_config
+    from melacli.train.stages import continued_actor
+
+    cfg = load_run_config("cotrain", "robust")
+    actor, meta = continued_actor(cfg, Path(cfg.init or "mela"))
+    assert meta["init"]["gate"] == "continued"
+    shipped, _ = load_policy("mela")
+    obs = torch.randn(5, layout.OBS_DIM, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        a, b = actor(obs), shipped(obs)
+    torch.testing.assert_close(a[0], b[0])
