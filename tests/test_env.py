@@ -4,7 +4,6 @@ termination, divergence, reset options."""
 from __future__ import annotations
 
 import math
-
 import warnings
 
 import gymnasium as gym

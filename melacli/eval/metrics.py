@@ -154,8 +154,12 @@ def fall_recoveries(tr: Trace, trots: bool = True) -> dict[str, float]:
     nan = float("nan")
     times = fall_times(tr)
     if not times:
-        return {"fall_restore_s": nan, "fall_resume_s": nan, "fall_recover_s": nan,
-                "falls_recovered": nan}
+        return {
+            "fall_restore_s": nan,
+            "fall_resume_s": nan,
+            "fall_recover_s": nan,
+            "falls_recovered": nan,
+        }
     restores, resumes, totals = [], [], []
     ok = 0
     for t_f in times:
