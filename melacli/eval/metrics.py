@@ -154,12 +154,7 @@ def fall_recoveries(tr: Trace, trots: bool = True) -> dict[str, float]:
     nan = float("nan")
     times = fall_times(tr)
     if not times:
-        return {
-            "fall_restore_s": nan,
-            "fall_resume_s": nan,
-            "fall_recover_s": nan,
-            "falls_recovered": nan,
-        }
+        return dict.fromkeys(FALL_RECOVERY_KEYS, nan)
     restores, resumes, totals = [], [], []
     ok = 0
     for t_f in times:
@@ -349,7 +344,7 @@ def episode_metrics(
             resume = resume_time(tr, t_disturb + restore)
     roll, pitch = peak_roll_pitch(tr) if len(tr) else (float("nan"), float("nan"))
     nan = float("nan")
-    rec = fall_recoveries(tr, trots) if len(tr) else {}
+    rec = fall_recoveries(tr, trots) if len(tr) else dict.fromkeys(FALL_RECOVERY_KEYS, nan)
     return {
         "falls": fall_count(tr) if len(tr) else 0,
         "disturbance_s": t_disturb,
@@ -366,7 +361,7 @@ def episode_metrics(
         "torque_saturation": torque_saturation(tr),
         "return": float(np.sum(tr["reward"])) if len(tr) else 0.0,
         "ends_upright": ends_upright(tr) if len(tr) else False,
-        **{k: rec.get(k, nan) for k in FALL_RECOVERY_KEYS},
+        **rec,
     }
 
 
