@@ -479,6 +479,54 @@ def test_heading_hold_goal_ahead_error_and_turning_reference(make_env) -> None:
     assert make_env("target-following").reference_turn() == 0.0  # the paper: straight
 
 
+def test_on_the_spot_reference_near_the_goal_or_far_off_its_bearing(make_env) -> None:
+    """``gait.spin_rate``: within goal_reached (0.3 m) or beyond spin_deg (35 deg) of bearing,
+    the reference trots on the spot (stride 0) turning towards the goal with f = clip(-e /
+    35 deg, -1, 1): turn 0.5 f, spin 1.2 f; no turn within 0.05 m; otherwise the full stride
+    with the heading-holding turn. The joint-reference term scores that reference."""
+    from melacli.env.locomotion import SPIN_MIN_DIST_M
+    from melacli.env.rewards import ALPHA
+
+    env = make_env("target-following", gait={"heading_gain": 2.0, "spin_rate": 1.2})
+    env.reset(seed=3, options={"goal": (4.0, 0.0), "pose": "gait", "yaw": 0.0})
+    base, yaw = env.physics.base_pos()[:2], env.physics.yaw()
+    lim = math.radians(35.0)
+
+    def bearing_error() -> float:
+        d = env.goal - base
+        return math.remainder(yaw - math.atan2(d[1], d[0]), 2 * math.pi)
+
+    # far and nearly ahead: full stride, the heading-holding turn
+    env.goal = base + np.array([3.0, 0.3])
+    e = bearing_error()
+    assert abs(e) < lim
+    assert env.reference_steer() == pytest.approx((1.0, float(np.clip(-2 * e, -0.5, 0.5)), 0.0))
+    # far, 90 deg to the left: on the spot, full left turn
+    env.goal = base + np.array([0.0, 3.0])
+    assert env.reference_steer() == pytest.approx((0.0, 0.5, 1.2))
+    # 0.25 m away, 20 deg to the right: on the spot, a partial right turn
+    env.goal = base + 0.25 * np.array([math.cos(yaw - 0.35), math.sin(yaw - 0.35)])
+    f = -bearing_error() / lim
+    assert -1 < f < 0
+    assert env.reference_steer() == pytest.approx((0.0, 0.5 * f, 1.2 * f))
+    # on the goal: trotting on the spot without turning
+    env.goal = base + np.array([0.5 * SPIN_MIN_DIST_M, 0.0])
+    assert env.reference_steer() == (0.0, 0.0, 0.0)
+    # the joint-reference term scores the steered reference
+    env.goal = base + np.array([0.0, 3.0])
+    _, _, _, _, info = env.step(np.zeros(12, np.float32))
+    stride, turn, spin = env.reference_steer()
+    assert stride == 0.0
+    ref = env.gait.joint_reference(env.phase, turn, spin, stride)
+    want = np.exp(ALPHA["joint_reference"] * np.sum((ref - env.physics.joint_pos()) ** 2))
+    assert info["reward_terms"]["joint_reference"] == pytest.approx(want, rel=1e-9)
+    # off (the paper) and in trotting: never on the spot
+    assert make_env("target-following").reference_steer() == (1.0, 0.0, 0.0)
+    trot = make_env("trotting", gait={"spin_rate": 1.2})
+    trot.reset(seed=0)
+    assert trot.reference_steer() == (1.0, 0.0, 0.0)
+
+
 def test_goal_motion_range_is_checked() -> None:
     from melacli.env.config import EnvConfig
 

@@ -300,3 +300,58 @@ def test_steer_split_width_and_floor() -> None:
     assert float(wide[0, 0]) == pytest.approx(0.05 + 0.8 / (1 + math.exp(2.0)), abs=1e-6)
     assert float(sharp[0, 0]) == pytest.approx(0.02 + 0.83 / (1 + math.exp(4.0)), abs=1e-6)
     assert float(sharp[1, 0]) > float(wide[1, 0]) > 0.6
+
+
+def test_on_the_spot_reference_steps_left_and_right_feet_opposite_ways() -> None:
+    """stride 0 with turn t: at the start of stance the left feet are t * step/2 behind their
+    nominal x and the right feet t * step/2 ahead; the batch form gives the same joints."""
+    from melacli.env.config import GaitConfig
+    from melacli.env.gait import ReferenceGait, leg_fk
+
+    g = ReferenceGait(GaitConfig(forward_speed=0.45))
+    q = g.joint_reference(0.0, 0.5, 0.0, 0.0)
+    x, _ = leg_fk(q[1::3], q[2::3])
+    half = g.step_length / 2
+    assert x[0] - g.x0 == pytest.approx(-0.5 * half, abs=1e-9)  # FL
+    assert x[3] - g.x0 == pytest.approx(0.5 * half, abs=1e-9)  # HR
+    for phase in (0.1, 0.3, 0.7):  # stride 0 without a turn: stepping in place
+        q = g.joint_reference(phase, stride=0.0)
+        x, _ = leg_fk(q[1::3], q[2::3])
+        np.testing.assert_allclose(x, g.x0, atol=1e-9)
+    rng = np.random.default_rng(0)
+    ph, t, sp, st = rng.random(40), rng.uniform(-1, 1, 40), rng.uniform(-2, 2, 40), rng.random(40)
+    one = np.stack([g.joint_reference(ph[i], t[i], sp[i], st[i]) for i in range(40)])
+    np.testing.assert_allclose(g.joint_references(ph, t, sp, st), one, atol=1e-12)
+
+
+def test_specialise_targets_seed_one_copy_per_skill() -> None:
+    """Fallen rows: copy 0 upside down, 1 on a side, 2 otherwise (floor elsewhere); upright
+    rows: the steering copies keep their shares, copy 6 leads near the goal, 7 farther."""
+    from melacli.env import layout
+
+    obs = torch.zeros(5, 25)
+    grav, goal = layout.FIELDS["gravity"], layout.FIELDS["goal"]
+    obs[0, grav] = torch.tensor([0.0, 0.0, 1.0])  # on the back
+    obs[1, grav] = torch.tensor([0.0, -0.9, -0.4])  # on a side
+    obs[2, grav] = torch.tensor([0.6, 0.0, -0.8])  # pitched over
+    for k in (3, 4):
+        obs[k, grav] = torch.tensor([0.0, 0.0, -1.0])
+    obs[3, goal] = torch.tensor([0.2, 0.0])  # ahead within 0.3 m
+    obs[4, goal] = torch.tensor([3.0, 0.0])  # ahead, far
+    labels = torch.tensor([0, 0, 0, 1, 1])
+    steer = gi.steer_targets(obs[:, goal], labels, 4, 35.0, floor=0.02)
+    t = gi.specialise_targets(steer, obs, labels, 4, 0.3, 0.02)
+    assert torch.allclose(t.sum(-1), torch.ones(5))
+    assert t[:, :4].argmax(-1)[:3].tolist() == [0, 1, 2]
+    assert float(t[0, 0]) == pytest.approx(0.94) and float(t[0, 3]) == pytest.approx(0.02)
+    assert torch.all(t[:3, 4:] == 0) and torch.all(t[3:, :4] == 0)
+    assert t[3, 4:].argmax() == 2 and t[4, 4:].argmax() == 3
+    assert torch.allclose(t[3:, 4:6], steer[3:, 4:6])  # the steering copies' shares kept
+    with pytest.raises(Exception, match="specialise"):
+        gi.fit_skills(
+            build_actor("mela", n_experts=6, seed=0),
+            np.zeros((4, 25), np.float32),
+            np.zeros(4, np.int64),
+            gi.GateInitConfig(steer=True, specialise=True),
+            0,
+        )

@@ -30,7 +30,7 @@ import numpy as np
 from melacli.env import batch_rewards as BR
 from melacli.env import layout
 from melacli.env.gait import PAIR_OFFSET
-from melacli.env.locomotion import LocomotionEnv
+from melacli.env.locomotion import SPIN_MIN_DIST_M, LocomotionEnv
 from melacli.env.physics import _BADQACC, _BADQPOS, _BADQVEL
 from melacli.errors import MelaError
 
@@ -320,6 +320,30 @@ class BatchStepper:
         m = e0._heading_turn_max
         return np.clip(-e0._heading_gain * err, -m, m)
 
+    def _joint_pos_refs(
+        self, phase: np.ndarray, yaw: np.ndarray, base_xy: np.ndarray
+    ) -> np.ndarray:
+        """(n, 12) reference joints (rad), steered as ``LocomotionEnv.reference_steer`` per env."""
+        turns = self._reference_turns(yaw, base_xy)
+        if not self.envs[0]._spin_rate:
+            return self.gait.joint_references(phase, turns)
+        g = self.cfg.gait
+        d = self._goal - base_xy
+        d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+        err = yaw - np.arctan2(d[:, 1], d[:, 0])
+        err = err - (2 * math.pi) * np.round(err / (2 * math.pi))
+        err = np.where(d2 > SPIN_MIN_DIST_M**2, err, 0.0)
+        lim = math.radians(g.spin_deg)
+        on_spot = (d2 <= self.cfg.goal_reached**2) | (np.abs(err) > lim)
+        f = np.clip(-err / lim, -1.0, 1.0)
+        base = np.zeros(self.n) if turns is None else turns
+        return self.gait.joint_references(
+            phase,
+            np.where(on_spot, g.spin_turn * f, base),
+            np.where(on_spot, g.spin_rate * f, 0.0),
+            np.where(on_spot, 0.0, 1.0),
+        )
+
     def _goal_dir_body(self, rot: dict[str, np.ndarray], base_xy: np.ndarray) -> np.ndarray:
         """(n, 3) unit vector from the base to the goal in the body frame (heading term)."""
         d = self._goal - base_xy
@@ -503,7 +527,7 @@ class BatchStepper:
         if "foot_placement" in w:
             s.foot_xy = self._foot_xpos[:, :, :2]
         if "joint_reference" in w:
-            s.joint_pos_ref = self.gait.joint_references(phase, self._reference_turns(yaw, base_xy))
+            s.joint_pos_ref = self._joint_pos_refs(phase, yaw, base_xy)
         if "contact_reference" in w:
             s.contact_ref = np.mod(phase[:, None] + PAIR_OFFSET, 1.0) < 0.5
         if "heading" in w:

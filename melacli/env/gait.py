@@ -77,22 +77,28 @@ class ReferenceGait:
         z = np.where(stance, 0.0, self.cfg.swing_height * np.sin(np.pi * s))
         return self.x0 + x, self.z0 + z
 
-    def joint_reference(self, phase: float, turn: float = 0.0, spin: float = 0.0) -> np.ndarray:
+    def joint_reference(
+        self, phase: float, turn: float = 0.0, spin: float = 0.0, stride: float = 1.0
+    ) -> np.ndarray:
         """(12,) joint references (rad) at ``phase`` in [0, 1).
 
         ``turn`` steers by differential stride: the left legs' step length is scaled by
-        ``1 - turn`` and the right legs' by ``1 + turn`` (> 0 turns left; above 1 the left feet
-        step backwards). Replayed open loop with the default gait: turn 0.5, 1.0, 1.5 gave
-        +0.24, +0.47, +0.77 rad/s at 0.25, 0.12, 0.08 m/s (3 episodes each, no falls); beyond
-        that it saturates and falls (turn 2.0: 0.68 rad/s; 2.5: 3 falls in 3).
+        ``stride - turn`` and the right legs' by ``stride + turn`` (> 0 turns left; with
+        ``stride`` 1, above 1 the left feet step backwards; ``stride`` 0 trots on the spot, the
+        left and right feet stepping in opposite directions). Replayed open loop with the
+        default gait: turn 0.5, 1.0, 1.5 gave +0.24, +0.47, +0.77 rad/s at 0.25, 0.12, 0.08 m/s
+        (3 episodes each, no falls); beyond that it saturates and falls (turn 2.0: 0.68 rad/s;
+        2.5: 3 falls in 3).
 
         ``spin`` (rad/s, > 0 left) steers by lateral steps: in stance each foot sweeps sideways
         by the arc the trunk turns through above it (``spin * stance time * hip x``; front feet
         to the right and hind feet to the left for a left turn) and swings back, through the
-        hip roll (:meth:`_leg_reference_3d`).
+        hip roll (:meth:`_leg_reference_3d`). Replayed open loop with the default gait at
+        0.45 m/s, ``stride`` 0, ``turn`` 0.5 and ``spin`` 1.0 turn at 1.36-1.56 rad/s moving
+        0.03 m/s (2 episodes of 4 s, no falls); ``spin`` 1.0 alone: 0.96-1.01 rad/s.
         """
-        if turn or spin:
-            return self._turning_reference(phase, turn, spin)
+        if turn or spin or stride != 1.0:
+            return self._turning_reference(phase, turn, spin, stride)
         # Legs with the same PAIR_OFFSET share a phase, so two scalar IK solves in plain
         # Python serve the four legs (the formulas of foot_targets and leg_ik).
         out = np.zeros(12)
@@ -103,11 +109,13 @@ class ReferenceGait:
                 out[3 * leg + 2] = q2
         return out
 
-    def _turning_reference(self, phase: float, turn: float, spin: float = 0.0) -> np.ndarray:
+    def _turning_reference(
+        self, phase: float, turn: float, spin: float = 0.0, stride: float = 1.0
+    ) -> np.ndarray:
         out = np.zeros(12)
         stance_s = 0.5 * self.period
         for leg, off in enumerate(PAIR_OFFSET):
-            scale = 1.0 - turn if leg in LEFT_LEGS else 1.0 + turn
+            scale = stride - turn if leg in LEFT_LEGS else stride + turn
             p = (phase + float(off)) % 1.0
             if spin:
                 # the sideways sweep of a foot under a trunk turning at `spin` during stance
@@ -165,28 +173,72 @@ class ReferenceGait:
         q1 = math.atan2(x, -z) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
         return q1, q2
 
-    def joint_references(self, phases: np.ndarray, turns: np.ndarray | None = None) -> np.ndarray:
+    def joint_references(
+        self,
+        phases: np.ndarray,
+        turns: np.ndarray | None = None,
+        spins: np.ndarray | None = None,
+        strides: np.ndarray | None = None,
+    ) -> np.ndarray:
         """(n, 12) joint references (rad) at ``phases`` (n,) in [0, 1): :meth:`joint_reference`
-        over a batch, by the same formulas in numpy; ``turns`` (n,): each row's differential
-        stride (no spin), None: straight."""
+        over a batch, by the same formulas in numpy. ``turns``, ``spins``, ``strides`` (n,):
+        each row's differential stride, sideways-step turn rate (rad/s) and forward stride
+        scale; None: 0, 0 and 1 (all None: the straight trot)."""
         phases = np.asarray(phases, dtype=np.float64)
-        if turns is not None:
-            turn = np.asarray(turns, dtype=np.float64)[:, None]
-            left = np.isin(np.arange(4), LEFT_LEGS)[None, :]
-            scale = np.where(left, 1.0 - turn, 1.0 + turn)  # (n, 4)
-            q1, q2 = self._leg_references((phases[:, None] + PAIR_OFFSET[None, :]) % 1.0, scale)
-            out = np.zeros((phases.shape[0], 12))
-            out[:, 1::3] = q1
-            out[:, 2::3] = q2
+        n = phases.shape[0]
+        if turns is None and spins is None and strides is None:
+            offsets = np.array([off for off, _ in self._pairs])
+            q1, q2 = self._leg_references((phases[:, None] + offsets) % 1.0)  # (n, pairs)
+            out = np.zeros((n, 12))
+            for k, (_, legs) in enumerate(self._pairs):
+                for leg in legs:
+                    out[:, 3 * leg + 1] = q1[:, k]
+                    out[:, 3 * leg + 2] = q2[:, k]
             return out
-        offsets = np.array([off for off, _ in self._pairs])
-        q1, q2 = self._leg_references((phases[:, None] + offsets) % 1.0)  # (n, pairs)
-        out = np.zeros((phases.shape[0], 12))
-        for k, (_, legs) in enumerate(self._pairs):
-            for leg in legs:
-                out[:, 3 * leg + 1] = q1[:, k]
-                out[:, 3 * leg + 2] = q2[:, k]
+        turn = np.zeros((n, 1)) if turns is None else np.asarray(turns, np.float64)[:, None]
+        base = np.ones((n, 1)) if strides is None else np.asarray(strides, np.float64)[:, None]
+        left = np.isin(np.arange(4), LEFT_LEGS)[None, :]
+        scale = np.where(left, base - turn, base + turn)  # (n, 4)
+        p = (phases[:, None] + PAIR_OFFSET[None, :]) % 1.0
+        out = np.zeros((n, 12))
+        if spins is None:
+            q1, q2 = self._leg_references(p, scale)
+        else:
+            spin = np.asarray(spins, np.float64)[:, None]
+            half = 0.5 * self.cfg.stride_gain * spin * (0.5 * self.period) * np.array(HIP_X)
+            stance = p < 0.5
+            y = np.where(
+                stance,
+                half - 2 * half * (p / 0.5),
+                -half + 2 * half * (1 - np.cos(np.pi * (p - 0.5) / 0.5)) / 2,
+            )
+            x, z = self._foot_xzs(p, scale)
+            out[:, 0::3] = np.arctan2(y, -z)
+            q1, q2 = self._planar_iks(x, -np.hypot(y, z))
+        out[:, 1::3] = q1
+        out[:, 2::3] = q2
         return out
+
+    def _foot_xzs(
+        self, p: np.ndarray, scale: np.ndarray | float = 1.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The batch form of :meth:`_foot_xz`: foot (x, z) (m) at leg phases ``p`` (any shape),
+        step lengths scaled by ``scale`` (broadcast with ``p``)."""
+        half = self.step_length * scale / 2
+        stance = p < 0.5
+        s = np.where(stance, p / 0.5, (p - 0.5) / 0.5)
+        x = np.where(stance, half - 2 * half * s, -half + 2 * half * (1 - np.cos(np.pi * s)) / 2)
+        z = np.where(stance, 0.0, self.cfg.swing_height * np.sin(np.pi * s))
+        return x + self.x0, z + self.z0
+
+    @staticmethod
+    def _planar_iks(x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The batch form of :meth:`_planar_ik`."""
+        l1, l2 = robot.UPPER_LEG, robot.LOWER_LEG
+        c2 = np.minimum(1.0, np.maximum(-1.0, (x * x + z * z - l1 * l1 - l2 * l2) / (2 * l1 * l2)))
+        q2 = np.arccos(c2)
+        q1 = np.arctan2(x, -z) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+        return q1, q2
 
     def _leg_references(
         self, p: np.ndarray, scale: np.ndarray | float = 1.0
@@ -194,18 +246,7 @@ class ReferenceGait:
         """Hip pitch and knee (rad) of legs at leg phases ``p`` (any shape; the results have
         its shape), step lengths scaled by ``scale`` (broadcast with ``p``): the batch form of
         :meth:`_leg_reference`."""
-        half = self.step_length * scale / 2
-        stance = p < 0.5
-        s = np.where(stance, p / 0.5, (p - 0.5) / 0.5)
-        x = np.where(stance, half - 2 * half * s, -half + 2 * half * (1 - np.cos(np.pi * s)) / 2)
-        z = np.where(stance, 0.0, self.cfg.swing_height * np.sin(np.pi * s))
-        x = x + self.x0
-        z = z + self.z0
-        l1, l2 = robot.UPPER_LEG, robot.LOWER_LEG
-        c2 = np.minimum(1.0, np.maximum(-1.0, (x * x + z * z - l1 * l1 - l2 * l2) / (2 * l1 * l2)))
-        q2 = np.arccos(c2)
-        q1 = np.arctan2(x, -z) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
-        return q1, q2
+        return self._planar_iks(*self._foot_xzs(p, scale))
 
     def joint_velocity(self, phase: float, dt: float = 1e-3) -> np.ndarray:
         """(12,) reference joint velocities (rad/s) by central differences."""

@@ -25,6 +25,10 @@ from melacli.env.physics import Physics, quat_to_mat, rot_z, yaw_of
 from melacli.env.randomize import Randomizer
 from melacli.env.tasks import default_env_config_dict, get_task, observed_fields
 
+SPIN_MIN_DIST_M = 0.05
+"""Within this distance of the goal (m) the on-the-spot reference does not turn
+(``LocomotionEnv.reference_steer``): the goal's bearing is ill-defined there."""
+
 
 def load_model(path: str | None = None) -> mujoco.MjModel:
     """Compile the Jueying scene (or another MJCF at ``path``)."""
@@ -85,6 +89,7 @@ class LocomotionEnv(gym.Env):
         self.mask = layout.mask_for(observed_fields(self.spec_task.name, self.trot_goal_m))
         self._heading_gain = float(self.cfg.gait.heading_gain) if self.spec_task.uses_gait else 0.0
         self._heading_turn_max = float(self.cfg.gait.heading_turn_max)
+        self._spin_rate = float(self.cfg.gait.spin_rate) if self.spec_task.uses_goal else 0.0
         self.weights = {k: v for k, v in self.cfg.reward.model_dump().items() if v != 0.0}
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (layout.OBS_DIM,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (layout.ACT_DIM,), np.float32)
@@ -176,6 +181,28 @@ class LocomotionEnv(gym.Env):
             return 0.0
         m = self._heading_turn_max
         return min(m, max(-m, -self._heading_gain * self.heading_error()))
+
+    def reference_steer(self) -> tuple[float, float, float]:
+        """(stride, turn, spin) of the reference trot now (``ReferenceGait.joint_reference``'s
+        arguments): with ``env.gait.spin_rate`` in target following, on the spot (stride 0)
+        turning towards the goal while it is within ``env.goal_reached`` or more than
+        ``gait.spin_deg`` off the heading (f = clip(-bearing error / spin_deg, -1, 1): turn
+        ``spin_turn * f``, spin ``spin_rate * f``; no turn within ``SPIN_MIN_DIST_M`` of the
+        goal, where its bearing is ill-defined); otherwise a full stride turning by
+        :meth:`reference_turn`."""
+        if self._spin_rate:
+            p = self.physics.base_pos()
+            dx, dy = float(self.goal[0] - p[0]), float(self.goal[1] - p[1])
+            d2 = dx * dx + dy * dy
+            g = self.cfg.gait
+            lim = math.radians(g.spin_deg)
+            err = 0.0
+            if d2 > SPIN_MIN_DIST_M**2:
+                err = math.remainder(self.physics.yaw() - math.atan2(dy, dx), 2 * math.pi)
+            if d2 <= self.cfg.goal_reached**2 or abs(err) > lim:
+                f = min(1.0, max(-1.0, -err / lim))
+                return 0.0, g.spin_turn * f, self._spin_rate * f
+        return 1.0, self.reference_turn(), 0.0
 
     def _velocity_frame_yaw(self, yaw: float) -> float:
         """Yaw (rad) of the frame the base velocity is observed in: the desired velocity's
@@ -356,6 +383,13 @@ class LocomotionEnv(gym.Env):
             return np.array([math.cos(yaw) * v, math.sin(yaw) * v, 0.0])
         return np.zeros(3)
 
+    def _joint_pos_ref(self, phase: float) -> np.ndarray:
+        """(12,) the reference joints (rad) at ``phase``, steered as :meth:`reference_steer`."""
+        if self._spin_rate:
+            stride, turn, spin = self.reference_steer()
+            return self.gait.joint_reference(phase, turn, spin, stride)
+        return self.gait.joint_reference(phase, self.reference_turn())
+
     def _reward_inputs(self, feet: np.ndarray, body: bool) -> R.RewardInputs:
         """The quantities the weighted reward terms read; those of terms with zero weight are
         not computed (left at zero) to keep the step cheap."""
@@ -388,11 +422,7 @@ class LocomotionEnv(gym.Env):
             foot_xy=p.foot_pos()[:, :2] if placement else _ZERO42,
             target_height=self.cfg.target_height,
             swing_height=self.cfg.gait.swing_height,
-            joint_pos_ref=(
-                self.gait.joint_reference(phase, self.reference_turn())
-                if "joint_reference" in w
-                else None
-            ),
+            joint_pos_ref=(self._joint_pos_ref(phase) if "joint_reference" in w else None),
             contact_ref=self.gait.contact_reference(phase) if "contact_reference" in w else None,
             goal_dir_body=goal_dir,
             goal_xy=self.goal if "goal_position" in w else None,

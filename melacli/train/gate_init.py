@@ -77,6 +77,27 @@ class GateInitConfig(StrictModel):
         description="with steer: the steering copies' reference also steps sideways for a trunk "
         "turning at this rate (rad/s; ReferenceGait.joint_reference spin; 0: off)",
     )
+    steer_stride: float = Field(
+        1.0,
+        ge=0,
+        le=1.0,
+        description="with steer: the forward stride scale of the steering copies' reference "
+        "(1: turning while trotting on; 0: turning on the spot)",
+    )
+    steer_hold: bool = Field(
+        True,
+        description="with steer: the steering copies' reference also carries the trotting "
+        "env's heading-holding turn (env.gait.heading_gain), which works against the turn as "
+        "the heading leaves the desired one; false: the steering reference alone",
+    )
+    specialise: bool = Field(
+        False,
+        description="with steer: the other copies are seeded by skill too, so each starts "
+        "with its own data: fall-recovery copies 0 / 1 / 2 lead upside down / on a side / "
+        "otherwise fallen, trotting copy N/2+2 within env.goal_reached of the goal and N/2+3 "
+        "farther (needs 8 experts; the copies of a group are equal, so the initial policy "
+        "does not change)",
+    )
     steer_samples: int = Field(
         20_000, ge=1, le=2_000_000, description="states of each steering copy's fit"
     )
@@ -216,8 +237,55 @@ def steer_targets(
     return torch.cat([torch.where(fr, split, zero), torch.where(fr, zero, split)], -1)
 
 
+UPSIDE_DOWN_GZ = 0.0
+"""``specialise``: body-frame gravity z above this is upside down (the analysis' back righting)."""
+ON_SIDE_GY = 0.7
+"""``specialise``: |body-frame gravity y| above this is lying on a side (lateral rolling)."""
+
+
+def specialise_targets(
+    steer: torch.Tensor,
+    obs: torch.Tensor,
+    labels: torch.Tensor,
+    half: int,
+    goal_reached: float,
+    floor: float,
+) -> torch.Tensor:
+    """(B, N) fit targets seeded by skill from ``steer`` (:func:`steer_targets`'s, (B, N)) and
+    the states ``obs`` (B, 25): fallen rows put ``1 - (half - 1) * floor`` on copy 0 when
+    upside down (g_z > ``UPSIDE_DOWN_GZ``), copy 1 on a side (|g_y| > ``ON_SIDE_GY``), else
+    copy 2, and ``floor`` on the others; upright rows keep the steering copies' shares and give
+    what is left to trotting copy ``half + 2`` within ``goal_reached`` (m) of the goal and
+    ``half + 3`` farther (``floor`` to the other). Needs ``half == 4``."""
+    g = obs[:, layout.FIELDS["gravity"]]
+    lead = torch.where(
+        g[:, 2] > UPSIDE_DOWN_GZ,
+        torch.zeros_like(labels),
+        torch.where(
+            g[:, 1].abs() > ON_SIDE_GY, torch.ones_like(labels), 2 * torch.ones_like(labels)
+        ),
+    )
+    fallen = torch.full((len(obs), half), floor)
+    fallen.scatter_(1, lead[:, None], 1.0 - (half - 1) * floor)
+    up = steer[:, half:].clone()
+    rest = 1.0 - up[:, 0] - up[:, 1]
+    goal = obs[:, layout.FIELDS["goal"]]
+    near = goal.square().sum(-1) <= goal_reached**2
+    up[:, 2] = torch.where(near, rest - floor, torch.full_like(rest, floor)).clamp_min(0.0)
+    up[:, 3] = torch.where(near, torch.full_like(rest, floor), rest - floor).clamp_min(0.0)
+    up = up / up.sum(-1, keepdim=True)
+    zero = torch.zeros_like(up)
+    fr = (labels == 0)[:, None]
+    return torch.cat([torch.where(fr, fallen, zero), torch.where(fr, zero, up)], -1)
+
+
 def fit_skills(
-    actor: Any, obs: np.ndarray, labels: np.ndarray, cfg: GateInitConfig, seed: int
+    actor: Any,
+    obs: np.ndarray,
+    labels: np.ndarray,
+    cfg: GateInitConfig,
+    seed: int,
+    goal_reached: float = 0.3,
 ) -> dict[str, float]:
     """Fit ``actor.gate`` in place so its group weights follow ``labels``; only the gate moves.
 
@@ -243,6 +311,15 @@ def fit_skills(
             target = steer_targets(
                 goal, y, half, cfg.steer_deg, cfg.steer_width_deg, cfg.steer_floor, cfg.steer_max
             )
+            if cfg.specialise:
+                if half != 4:
+                    from melacli.errors import MelaError
+
+                    raise MelaError(
+                        f"gate_init.specialise: needs 8 experts (got {2 * half}); set "
+                        "experts=8 or gate_init.specialise=false"
+                    )
+                target = specialise_targets(target, x, y, half, goal_reached, cfg.steer_floor)
         else:
             target = skill_targets(actor.gate_weights(x), y, half)
 
@@ -299,7 +376,7 @@ def initialise(
             figures |= fit
             steering = copies if cfg.steer_collect else None
         obs, labels = collect(env_cfg, fall_recovery, trotting, cfg, seed, steering)
-        return figures | fit_skills(actor, obs, labels, cfg, seed)
+        return figures | fit_skills(actor, obs, labels, cfg, seed, env_cfg.goal_reached)
     return {}
 
 
@@ -313,15 +390,19 @@ def fit_steering_copies(
 ) -> tuple[tuple[Any, Any], dict[str, float]]:
     """Replace trotting copies N/2 and N/2 + 1 by the trotting expert fitted (as in
     :mod:`melacli.train.imitation`) to the reference trot steering left (``+steer_turn``,
-    ``+steer_spin``) and right (the negatives); returns the two fitted networks (left,
-    right; eval mode, no gradients) and each fit's start and end loss. The fit's trotting env
+    ``+steer_spin``, forward stride ``steer_stride``) and right (the negatives); returns the
+    two fitted networks (left, right; eval mode, no gradients) and each fit's start and end
+    loss. The fit's trotting env
     shows the goal ahead the expert saw in stage 1 (``trot_goal_m``)."""
     import copy
 
     from melacli.train.imitation import ImitationConfig, fit_actor
 
     half = actor.n_experts // 2
-    trot_env = env_cfg.model_copy(update={"task": "trotting", "trot_goal_m": trot_goal_m})
+    update: dict[str, Any] = {"task": "trotting", "trot_goal_m": trot_goal_m}
+    if not cfg.steer_hold:
+        update["gait"] = env_cfg.gait.model_copy(update={"heading_gain": 0.0})
+    trot_env = env_cfg.model_copy(update=update)
     icfg = ImitationConfig(samples=cfg.steer_samples)
     out: dict[str, float] = {}
     fitted: list[Any] = []
@@ -331,7 +412,13 @@ def fit_steering_copies(
         for p in expert.parameters():
             p.requires_grad_(True)
         fit = fit_actor(
-            expert, icfg, trot_env, seed + slot, sign * cfg.steer_turn, sign * cfg.steer_spin
+            expert,
+            icfg,
+            trot_env,
+            seed + slot,
+            sign * cfg.steer_turn,
+            sign * cfg.steer_spin,
+            cfg.steer_stride,
         )
         actor.load_expert(
             slot, expert.net, expert.expert_in.indices, layout.goal_ahead(trot_goal_m)

@@ -45,9 +45,14 @@ class ImitationConfig(StrictModel):
 
 
 def collect(
-    env_cfg: EnvConfig, cfg: ImitationConfig, seed: int, turn: float = 0.0, spin: float = 0.0
+    env_cfg: EnvConfig,
+    cfg: ImitationConfig,
+    seed: int,
+    turn: float = 0.0,
+    spin: float = 0.0,
+    stride: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Replay the reference gait (steering by ``turn`` and ``spin``, see
+    """Replay the reference gait (steering by ``turn``, ``spin`` and forward ``stride``, see
     ``ReferenceGait.joint_reference``, plus the env's heading-holding turn
     ``LocomotionEnv.reference_turn``) with noise; returns (observations (N, 25) float32 as
     the task masks them, target actions (N, 12) in (-1, 1))."""
@@ -64,7 +69,10 @@ def collect(
         target = np.clip(
             amap.to_action(
                 gait.joint_reference(
-                    env.phase + cfg.lead_s / gait.period, turn + env.reference_turn(), spin
+                    env.phase + cfg.lead_s / gait.period,
+                    turn + env.reference_turn(),
+                    spin,
+                    stride,
                 )
             ),
             -0.995,
@@ -113,11 +121,13 @@ def fit_actor(
     seed: int,
     turn: float = 0.0,
     spin: float = 0.0,
+    stride: float = 1.0,
 ) -> dict[str, Any]:
-    """Fit ``actor``'s deterministic action to the reference gait (steering by ``turn`` and
-    ``spin``) in place; returns figures (``imitation/loss_start``, ``imitation/loss_end``: mean
-    squared action error, and ``imitation/samples``). Deterministic in ``seed``."""
-    obs, target = collect(env_cfg, cfg, seed, turn, spin)
+    """Fit ``actor``'s deterministic action to the reference gait (steering by ``turn``,
+    ``spin`` and ``stride``) in place; returns figures (``imitation/loss_start``,
+    ``imitation/loss_end``: mean squared action error, and ``imitation/samples``).
+    Deterministic in ``seed``."""
+    obs, target = collect(env_cfg, cfg, seed, turn, spin, stride)
     x, y = torch.from_numpy(obs), torch.from_numpy(target)
 
     def loss_of(idx: torch.Tensor) -> torch.Tensor:
