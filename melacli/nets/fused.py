@@ -27,9 +27,14 @@ _BF16 = torch.bfloat16
 
 
 def _have_onednn() -> bool:
+    """oneDNN with its fused linear and native bf16 kernels (AVX-512 BF16 or AMX): without
+    them ``_linear_pointwise`` refuses bf16 inputs ("could not create a primitive
+    descriptor", seen on an AVX2-only CPU)."""
     try:
-        return torch.backends.mkldnn.is_available() and hasattr(
-            torch.ops.mkldnn, "_linear_pointwise"
+        return (
+            torch.backends.mkldnn.is_available()
+            and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+            and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
         )
     except (AttributeError, RuntimeError):
         return False

@@ -27,6 +27,20 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` computes bf16 matrix products natively: on the CPU oneDNN's bf16
+    kernels (AVX-512 BF16 or AMX; ``torch.ops.mkldnn._is_mkldnn_bf16_supported``), on CUDA
+    ``torch.cuda.is_bf16_supported``. Without them bf16 is emulated: a 512 x 256 x 256 linear
+    forward and backward under bf16 autocast took 60 ms against 1.8 ms in fp32 on an AVX2-only
+    CPU (one thread), so ``sac.autocast_bf16`` falls back to fp32 there."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 _ALLOCATOR_TUNED = False
 
 

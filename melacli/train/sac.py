@@ -38,7 +38,13 @@ from melacli.train.losses import (
     sample_action,
     smoothing_loss,
 )
-from melacli.train.optim import adam_step, clear_grads, resolve_device, tune_cpu_allocator
+from melacli.train.optim import (
+    adam_step,
+    clear_grads,
+    native_bf16,
+    resolve_device,
+    tune_cpu_allocator,
+)
 from melacli.train.sacconfig import Hidden, SACConfig
 
 __all__ = ["SAC", "SACConfig", "Hidden", "make_actor", "gate_balance_loss"]
@@ -115,6 +121,9 @@ class SAC:
         self.device = resolve_device(device if device is not None else cfg.device)
         if self.device.type == "cpu":
             tune_cpu_allocator()
+        self.bf16 = bool(cfg.autocast_bf16) and native_bf16(self.device)
+        """Whether the update runs under bf16 autocast: ``sac.autocast_bf16`` where the device
+        has native bf16 (:func:`melacli.train.optim.native_bf16`), fp32 elsewhere."""
         self.obs_dim = obs_dim
         self.act_dim = act_dim
         if actor.act_dim != act_dim:
@@ -169,7 +178,7 @@ class SAC:
         return self.log_alpha.detach().exp()
 
     def _autocast(self) -> contextlib.AbstractContextManager:
-        if self.cfg.autocast_bf16:
+        if self.bf16:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 

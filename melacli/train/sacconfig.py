@@ -133,7 +133,10 @@ class SACConfig(StrictModel):
         default=(256, 256), min_length=1, description="hidden sizes of each Q network"
     )
     autocast_bf16: bool = Field(
-        default=False, description="run forward/backward under bf16 autocast (fp32 master weights)"
+        default=False,
+        description="run forward/backward under bf16 autocast (fp32 master weights) where the "
+        "device has native bf16 (CPU: AVX-512 BF16 or AMX; CUDA: bf16 support); fp32 elsewhere, "
+        "where emulated bf16 is many times slower (the run's meta.json records which ran)",
     )
     fused_adam: bool = Field(default=True, description="use the fused Adam kernel where available")
     device: str = Field(default="cpu", description="torch device: cpu or cuda[:N]")

@@ -138,6 +138,7 @@ class Trainer:
         self.wall_s = 0.0
         self.config_dict = cfg.model_dump(mode="json")
         self.meta = make_meta(kind, stage, self.config_dict, actor.spec) | (extra_meta or {})
+        self.meta["precision"] = "bf16-autocast" if self.sac.bf16 else "fp32"
         self.last_eval: dict[str, float] = {}
         self.columns = self._columns()
         # acting uses a copy of the actor, so the learner can update in its own thread while the
