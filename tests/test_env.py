@@ -527,6 +527,26 @@ def test_on_the_spot_reference_near_the_goal_or_far_off_its_bearing(make_env) ->
     assert trot.reference_steer() == (1.0, 0.0, 0.0)
 
 
+def test_near_goals_share_and_distance(make_env) -> None:
+    """``goal_near_share`` 1: every goal is drawn 0.15-0.3 m from the start, at bearings all
+    round; 0.5: about half of them."""
+    near = make_env("target-following", goal_near_share=1.0)
+    dists, bearings = [], []
+    for seed in range(40):
+        _, info = near.reset(seed=seed)
+        d = info["goal"] - near.physics.base_pos()[:2]
+        dists.append(float(np.hypot(*d)))
+        bearings.append(math.remainder(math.atan2(d[1], d[0]) - near.physics.yaw(), 2 * math.pi))
+    assert min(dists) >= 0.15 - 1e-9 and max(dists) <= 0.3 + 1e-9
+    assert min(bearings) < -2.0 and max(bearings) > 2.0
+    half = make_env("target-following", goal_near_share=0.5)
+    close = [
+        np.hypot(*(half.reset(seed=s)[1]["goal"] - half.physics.base_pos()[:2])) <= 0.3
+        for s in range(200)
+    ]
+    assert 0.35 < np.mean(close) < 0.65
+
+
 def test_goal_motion_range_is_checked() -> None:
     from melacli.env.config import EnvConfig
 

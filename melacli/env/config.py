@@ -204,6 +204,15 @@ class EnvConfig(StrictModel):
     episode_s: float = Field(10.0, gt=0, le=600, description="time limit of an episode (s)")
     target_height: float = Field(0.48, gt=0.1, le=0.8, description="desired trunk height (m)")
     goal_radius: float = Field(6.0, ge=0, le=50, description="goal drawn within this radius (m)")
+    goal_near_share: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="share of target-following episodes whose goal is drawn goal_near_m away "
+        "at any bearing instead (turning on the spot towards a near goal, as steering-on-spot "
+        "asks); 0: none (the paper)",
+    )
+    goal_near_m: Range = Field((0.15, 0.3), description="distance range of those near goals (m)")
     trot_heading: TrotHeading = Field(
         "initial",
         description="trotting's desired world velocity points along the heading at reset "
@@ -261,6 +270,11 @@ class EnvConfig(StrictModel):
     @classmethod
     def _goal_motion(cls, v: Range) -> Range:
         return _check_range(v, 0.0, 2.0, "goal_motion")
+
+    @field_validator("goal_near_m")
+    @classmethod
+    def _goal_near(cls, v: Range) -> Range:
+        return _check_range(v, 0.0, 50.0, "goal_near_m")
 
 
 def upgrade_env_dict(env: dict[str, Any]) -> dict[str, Any]:

@@ -268,7 +268,11 @@ class LocomotionEnv(gym.Env):
         if "goal" in opts:
             self.goal = np.asarray(opts["goal"], dtype=np.float64)
         elif self.spec_task.uses_goal:
-            r = self.cfg.goal_radius * np.sqrt(rng.random())
+            share = self.cfg.goal_near_share
+            if share > 0 and rng.random() < share:
+                r = rng.uniform(*self.cfg.goal_near_m)
+            else:
+                r = self.cfg.goal_radius * np.sqrt(rng.random())
             ang = rng.uniform(-np.pi, np.pi)
             self.goal = self.physics.base_pos()[:2] + r * np.array([np.cos(ang), np.sin(ang)])
         elif self.trot_goal_m > 0:
