@@ -480,10 +480,10 @@ def test_heading_hold_goal_ahead_error_and_turning_reference(make_env) -> None:
 
 
 def test_on_the_spot_reference_near_the_goal_or_far_off_its_bearing(make_env) -> None:
-    """``gait.spin_rate``: within goal_reached (0.3 m) or beyond spin_deg (35 deg) of bearing,
-    the reference trots on the spot (stride 0) turning towards the goal with f = clip(-e /
-    35 deg, -1, 1): turn 0.5 f, spin 1.2 f; no turn within 0.05 m; otherwise the full stride
-    with the heading-holding turn. The joint-reference term scores that reference."""
+    """``gait.spin_rate``: within goal_reached (0.3 m) the reference trots on the spot (stride
+    0) turning towards the goal with f = clip(-e / 35 deg, -1, 1): turn 0.5 f, spin 1.2 f; no
+    turn within 0.05 m; farther, the full stride with the heading-holding turn. The
+    joint-reference term scores that reference."""
     from melacli.env.locomotion import SPIN_MIN_DIST_M
     from melacli.env.rewards import ALPHA
 
@@ -501,8 +501,11 @@ def test_on_the_spot_reference_near_the_goal_or_far_off_its_bearing(make_env) ->
     e = bearing_error()
     assert abs(e) < lim
     assert env.reference_steer() == pytest.approx((1.0, float(np.clip(-2 * e, -0.5, 0.5)), 0.0))
-    # far, 90 deg to the left: on the spot, full left turn
+    # far, 90 deg to the left: the full stride turning by differential stride
     env.goal = base + np.array([0.0, 3.0])
+    assert env.reference_steer() == pytest.approx((1.0, 0.5, 0.0))
+    # 0.25 m away, 90 deg to the left: on the spot, full left turn
+    env.goal = base + np.array([0.0, 0.25])
     assert env.reference_steer() == pytest.approx((0.0, 0.5, 1.2))
     # 0.25 m away, 20 deg to the right: on the spot, a partial right turn
     env.goal = base + 0.25 * np.array([math.cos(yaw - 0.35), math.sin(yaw - 0.35)])
@@ -513,7 +516,7 @@ def test_on_the_spot_reference_near_the_goal_or_far_off_its_bearing(make_env) ->
     env.goal = base + np.array([0.5 * SPIN_MIN_DIST_M, 0.0])
     assert env.reference_steer() == (0.0, 0.0, 0.0)
     # the joint-reference term scores the steered reference
-    env.goal = base + np.array([0.0, 3.0])
+    env.goal = base + np.array([0.0, 0.25])
     _, _, _, _, info = env.step(np.zeros(12, np.float32))
     stride, turn, spin = env.reference_steer()
     assert stride == 0.0

@@ -334,7 +334,7 @@ class BatchStepper:
         err = err - (2 * math.pi) * np.round(err / (2 * math.pi))
         err = np.where(d2 > SPIN_MIN_DIST_M**2, err, 0.0)
         lim = math.radians(g.spin_deg)
-        on_spot = (d2 <= self.cfg.goal_reached**2) | (np.abs(err) > lim)
+        on_spot = d2 <= self.cfg.goal_reached**2
         f = np.clip(-err / lim, -1.0, 1.0)
         base = np.zeros(self.n) if turns is None else turns
         return self.gait.joint_references(

@@ -96,10 +96,10 @@ class GaitConfig(StrictModel):
         0.0,
         ge=0.0,
         le=3.0,
-        description="target following: within goal_reached of the goal, or with the goal more "
-        "than spin_deg off the heading, the reference trots on the spot (forward stride 0) and "
-        "turns towards it by sideways steps of this rate (rad/s) and differential stride "
-        "spin_turn, both scaled by clip(bearing / spin_deg, -1, 1); 0: off (the paper)",
+        description="target following: within goal_reached of the goal the reference trots on "
+        "the spot (forward stride 0) and turns towards it by sideways steps of this rate "
+        "(rad/s) and differential stride spin_turn, both scaled by clip(bearing / spin_deg, "
+        "-1, 1); 0: off (the paper)",
     )
     spin_turn: float = Field(
         0.5, ge=0.0, le=1.5, description="differential stride of the on-the-spot turn"
@@ -108,7 +108,7 @@ class GaitConfig(StrictModel):
         35.0,
         gt=0.0,
         le=180.0,
-        description="bearing (deg) beyond which the reference turns on the spot",
+        description="bearing (deg) from which the on-the-spot turn is at its full rate",
     )
     hip_pitch: float = Field(-0.8, description="nominal hip pitch of the stance (rad)")
     knee: float = Field(1.6, description="nominal knee angle of the stance (rad)")

@@ -185,11 +185,10 @@ class LocomotionEnv(gym.Env):
     def reference_steer(self) -> tuple[float, float, float]:
         """(stride, turn, spin) of the reference trot now (``ReferenceGait.joint_reference``'s
         arguments): with ``env.gait.spin_rate`` in target following, on the spot (stride 0)
-        turning towards the goal while it is within ``env.goal_reached`` or more than
-        ``gait.spin_deg`` off the heading (f = clip(-bearing error / spin_deg, -1, 1): turn
-        ``spin_turn * f``, spin ``spin_rate * f``; no turn within ``SPIN_MIN_DIST_M`` of the
-        goal, where its bearing is ill-defined); otherwise a full stride turning by
-        :meth:`reference_turn`."""
+        turning towards the goal while it is within ``env.goal_reached`` (f = clip(-bearing
+        error / spin_deg, -1, 1): turn ``spin_turn * f``, spin ``spin_rate * f``; no turn
+        within ``SPIN_MIN_DIST_M`` of the goal, where its bearing is ill-defined); otherwise a
+        full stride turning by :meth:`reference_turn`."""
         if self._spin_rate:
             p = self.physics.base_pos()
             dx, dy = float(self.goal[0] - p[0]), float(self.goal[1] - p[1])
@@ -199,7 +198,7 @@ class LocomotionEnv(gym.Env):
             err = 0.0
             if d2 > SPIN_MIN_DIST_M**2:
                 err = math.remainder(self.physics.yaw() - math.atan2(dy, dx), 2 * math.pi)
-            if d2 <= self.cfg.goal_reached**2 or abs(err) > lim:
+            if d2 <= self.cfg.goal_reached**2:
                 f = min(1.0, max(-1.0, -err / lim))
                 return 0.0, g.spin_turn * f, self._spin_rate * f
         return 1.0, self.reference_turn(), 0.0
