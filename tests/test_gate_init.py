@@ -355,3 +355,36 @@ def test_specialise_targets_seed_one_copy_per_skill() -> None:
             gi.GateInitConfig(steer=True, specialise=True),
             0,
         )
+
+
+def test_steering_copies_fitted_to_target_followings_own_reference(one_torch_thread) -> None:
+    """steer_goal: the fit replays target following's steered reference from the gait (no fall
+    poses): the first target is that reference's action at reset; both copies move away from
+    the trotting expert and the fit lowers its loss."""
+    from melacli.checkpoint import policy_trot_goal
+    from melacli.env import layout
+    from melacli.env.locomotion import LocomotionEnv
+    from melacli.train.imitation import ImitationConfig, collect
+
+    quick = load_run_config("cotrain", "quick").env
+    gait = quick.gait.model_copy(update={"spin_rate": 1.0})  # quick turns with heading_gain 2
+    cfg = quick.model_copy(update={"goal_near_share": 1.0, "gait": gait})
+    obs, target = collect(cfg, ImitationConfig(samples=50, noise=0.0), seed=3)
+    env = LocomotionEnv(cfg.task, cfg)
+    first, _ = env.reset(seed=3, options={"pose": "gait"})
+    np.testing.assert_array_equal(obs[0], first)
+    stride, turn, spin = env.reference_steer()
+    assert stride == 0.0  # the goal starts 0.15-0.3 m away: on the spot
+    q = env.gait.joint_reference(env.phase + 0.08 / env.gait.period, turn, spin, stride)
+    np.testing.assert_allclose(target[0], np.clip(env.action_map.to_action(q), -0.995, 0.995))
+    tr, blob = load_policy("trotting")
+    ahead = policy_trot_goal(blob)
+    actor = build_actor("mela", n_experts=8, seed=6)
+    for n in range(8):
+        actor.load_expert(n, tr.net, tr.expert_in.indices, layout.goal_ahead(ahead))
+    g = gi.GateInitConfig(mode="skills", steer=True, steer_goal=True, steer_samples=300)
+    _, fit = gi.fit_steering_copies(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
+    assert fit["gate_init/steer_left_loss_end"] < fit["gate_init/steer_left_loss_start"]
+    bank = actor.experts
+    assert not torch.equal(bank.weights[0][4], bank.weights[0][6])
+    assert not torch.equal(bank.weights[0][5], bank.weights[0][6])

@@ -90,6 +90,13 @@ class GateInitConfig(StrictModel):
         "env's heading-holding turn (env.gait.heading_gain), which works against the turn as "
         "the heading leaves the desired one; false: the steering reference alone",
     )
+    steer_goal: bool = Field(
+        False,
+        description="with steer: fit the two steering copies to target following's own "
+        "reference on that task's states (turning towards the goal, and on the spot near it "
+        "with env.gait.spin_rate; the copies read the goal) instead of a fixed left / right "
+        "turn (steer_turn, steer_spin, steer_stride are then added to it)",
+    )
     specialise: bool = Field(
         False,
         description="with steer: the other copies are seeded by skill too, so each starts "
@@ -371,7 +378,7 @@ def initialise(
     if cfg.mode == "skills":
         figures: dict[str, float] = {}
         steering = None
-        if cfg.steer and (cfg.steer_turn > 0 or cfg.steer_spin > 0):
+        if cfg.steer and (cfg.steer_turn > 0 or cfg.steer_spin > 0 or cfg.steer_goal):
             copies, fit = fit_steering_copies(actor, cfg, env_cfg, trotting, seed, trot_goal_m)
             figures |= fit
             steering = copies if cfg.steer_collect else None
@@ -400,6 +407,8 @@ def fit_steering_copies(
 
     half = actor.n_experts // 2
     update: dict[str, Any] = {"task": "trotting", "trot_goal_m": trot_goal_m}
+    if cfg.steer_goal:
+        update = {}
     if not cfg.steer_hold:
         update["gait"] = env_cfg.gait.model_copy(update={"heading_gain": 0.0})
     trot_env = env_cfg.model_copy(update=update)

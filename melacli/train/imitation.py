@@ -55,7 +55,9 @@ def collect(
     """Replay the reference gait (steering by ``turn``, ``spin`` and forward ``stride``, see
     ``ReferenceGait.joint_reference``, plus the env's heading-holding turn
     ``LocomotionEnv.reference_turn``) with noise; returns (observations (N, 25) float32 as
-    the task masks them, target actions (N, 12) in (-1, 1))."""
+    the task masks them, target actions (N, 12) in (-1, 1)). In target following the env's
+    own steered reference (``LocomotionEnv.reference_steer``: towards the goal, on the spot
+    near it) is added instead, and every episode starts from the gait (no fall poses)."""
     from melacli.env.locomotion import LocomotionEnv
 
     env = LocomotionEnv(env_cfg.task, env_cfg)
@@ -63,28 +65,25 @@ def collect(
     amap, gait = env.action_map, env.gait
     obs_list: list[np.ndarray] = []
     act_list: list[np.ndarray] = []
-    obs, _ = env.reset(seed=seed)
+    steered = env.spec_task.uses_goal
+    start = {"pose": "gait"} if steered else None
+    obs, _ = env.reset(seed=seed, options=start)
     episode = 0
     while len(obs_list) < cfg.samples:
-        target = np.clip(
-            amap.to_action(
-                gait.joint_reference(
-                    env.phase + cfg.lead_s / gait.period,
-                    turn + env.reference_turn(),
-                    spin,
-                    stride,
-                )
-            ),
-            -0.995,
-            0.995,
-        )
+        phase = env.phase + cfg.lead_s / gait.period
+        if steered:
+            st, t, s = env.reference_steer()
+            q = gait.joint_reference(phase, turn + t, spin + s, stride * st)
+        else:
+            q = gait.joint_reference(phase, turn + env.reference_turn(), spin, stride)
+        target = np.clip(amap.to_action(q), -0.995, 0.995)
         obs_list.append(obs)
         act_list.append(target)
         noisy = np.tanh(np.arctanh(target) + cfg.noise * rng.standard_normal(12))
         obs, _, term, trunc, _ = env.step(noisy.astype(np.float32))
         if term or trunc:
             episode += 1
-            obs, _ = env.reset(seed=seed + episode)
+            obs, _ = env.reset(seed=seed + episode, options=start)
     env.close()
     return np.asarray(obs_list, np.float32), np.asarray(act_list, np.float32)
 
