@@ -193,13 +193,12 @@ class LocomotionEnv(gym.Env):
             p = self.physics.base_pos()
             dx, dy = float(self.goal[0] - p[0]), float(self.goal[1] - p[1])
             d2 = dx * dx + dy * dy
-            g = self.cfg.gait
-            lim = math.radians(g.spin_deg)
-            err = 0.0
-            if d2 > SPIN_MIN_DIST_M**2:
-                err = math.remainder(self.physics.yaw() - math.atan2(dy, dx), 2 * math.pi)
             if d2 <= self.cfg.goal_reached**2:
-                f = min(1.0, max(-1.0, -err / lim))
+                g = self.cfg.gait
+                err = 0.0
+                if d2 > SPIN_MIN_DIST_M**2:
+                    err = math.remainder(self.physics.yaw() - math.atan2(dy, dx), 2 * math.pi)
+                f = min(1.0, max(-1.0, -err / math.radians(g.spin_deg)))
                 return 0.0, g.spin_turn * f, self._spin_rate * f
         return 1.0, self.reference_turn(), 0.0
 

@@ -399,16 +399,18 @@ def fit_steering_copies(
     :mod:`melacli.train.imitation`) to the reference trot steering left (``+steer_turn``,
     ``+steer_spin``, forward stride ``steer_stride``) and right (the negatives); returns the
     two fitted networks (left, right; eval mode, no gradients) and each fit's start and end
-    loss. The fit's trotting env
-    shows the goal ahead the expert saw in stage 1 (``trot_goal_m``)."""
+    loss. The fit's trotting env shows the goal ahead the expert saw in stage 1
+    (``trot_goal_m``); with ``steer_goal`` the fit runs on the co-training task instead
+    (target following's own steered reference, :func:`melacli.train.imitation.collect`)."""
     import copy
 
     from melacli.train.imitation import ImitationConfig, fit_actor
 
     half = actor.n_experts // 2
-    update: dict[str, Any] = {"task": "trotting", "trot_goal_m": trot_goal_m}
-    if cfg.steer_goal:
-        update = {}
+    # steer_goal: the co-training task itself; else trotting with the goal ahead of stage 1
+    update: dict[str, Any] = (
+        {} if cfg.steer_goal else {"task": "trotting", "trot_goal_m": trot_goal_m}
+    )
     if not cfg.steer_hold:
         update["gait"] = env_cfg.gait.model_copy(update={"heading_gain": 0.0})
     trot_env = env_cfg.model_copy(update=update)
