@@ -98,6 +98,11 @@ CONFIGS = [
             "gait": {"heading_gain": 2.0},
         },
     ),
+    # the training terrain: boxes placed at random each episode, feet and shins on their edges
+    (
+        "target-following",
+        {**SHORT, "terrain": {"enabled": True, "field_m": 1.5, "clear_m": 0.3, "share": 0.8}},
+    ),
     # target following's reference turning towards its (moving) goal
     ("target-following", {**SHORT, "goal_motion": [0.2, 0.6], "gait": {"heading_gain": 2.0}}),
 ]

@@ -3,7 +3,9 @@
 Rows (same task, batch size and batch path; every row's envs own their models, so the only
 difference is the option): ``nominal``; ``randomize`` (``env.randomize.enabled``: per-episode
 model edits with ``mj_setConst``, late actions, observation noise, pushes); ``envelope``
-(``env.motor.model = envelope``: ``mj_step`` in chunks of ``update_ms``); and both. Actions are
+(``env.motor.model = envelope``: ``mj_step`` in chunks of ``update_ms``); both; and ``terrain``
+(``env.terrain.enabled``: the training terrain's boxes placed at every reset, in every
+collision check; the standing robots do not reach them, so this is their cost alone). Actions are
 the nominal stance with noise (sigma 0.05), so robots stand and episodes last ``episode_s``
 (resets, where the per-episode draws happen, come as often as in training). Rows are
 interleaved within each repeat and the median over repeats is reported with its ratio to
@@ -30,6 +32,7 @@ ROWS: dict[str, dict[str, Any]] = {
     "randomize": {"randomize": {"enabled": True}},
     "envelope": {"motor": {"model": "envelope"}},
     "randomize + envelope": {"randomize": {"enabled": True}, "motor": {"model": "envelope"}},
+    "terrain": {"terrain": {"enabled": True}},
 }
 
 

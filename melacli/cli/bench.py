@@ -60,7 +60,8 @@ def bench_randomize_cmd(
     ] = 10.0,
     out: Annotated[Path | None, typer.Option(help="also write the rows as JSON")] = None,
 ) -> None:
-    """Env steps/s with domain randomisation and the motor envelope on, against off."""
+    """Env steps/s with domain randomisation, the motor envelope and the training terrain on,
+    against off."""
     from melacli.bench.randomize import bench_randomize
     from melacli.env.tasks import get_task
 

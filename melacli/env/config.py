@@ -190,6 +190,45 @@ class RandomizeConfig(StrictModel):
         return _check_range(v, lo, hi, str(info.field_name))
 
 
+class TerrainConfig(StrictModel):
+    """Uneven ground in training (:mod:`melacli.env.terrain`): static boxes (slabs, steps and
+    ramps) placed at random around the start each episode from the env's seeded generator.
+    Off in every paper preset (the paper trains on a flat floor only)."""
+
+    enabled: bool = Field(False, description="place boxes on the floor at all")
+    n_boxes: int = Field(24, ge=1, le=200, description="boxes in the model (placed or parked)")
+    sizes_m: list[tuple[float, float, float]] = Field(
+        [(0.4, 0.4, 0.2), (1.0, 0.6, 0.2), (0.6, 0.3, 0.2), (2.0, 1.0, 0.2)],
+        min_length=1,
+        description="box sizes (x, y, z; m), cycled over the boxes when the model is built: "
+        "slabs, steps, planks and long ramps",
+    )
+    share: float = Field(
+        0.75, ge=0, le=1, description="share of episodes with boxes (the rest: flat floor)"
+    )
+    field_m: float = Field(
+        3.0, gt=0, le=20, description="boxes lie within +- this of the start along x and y (m)"
+    )
+    clear_m: float = Field(
+        0.7, ge=0, le=5, description="no part of a box within this distance of the start (m)"
+    )
+    top_m: Range = Field((0.02, 0.12), description="height of a box's highest point (m)")
+    max_tilt_deg: float = Field(15.0, ge=0, le=45, description="max roll and pitch of a box (deg)")
+
+    @field_validator("top_m")
+    @classmethod
+    def _top(cls, v: Range) -> Range:
+        return _check_range(v, 0.0, 1.0, "top_m")
+
+    @field_validator("sizes_m")
+    @classmethod
+    def _sizes(cls, v: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
+        for s in v:
+            if not all(0.01 <= x <= 5.0 for x in s):
+                raise ValueError(f"every box size must lie in [0.01, 5] m; got {list(s)}")
+        return v
+
+
 class EnvConfig(StrictModel):
     """One locomotion environment."""
 
@@ -263,6 +302,7 @@ class EnvConfig(StrictModel):
     action: ActionConfig = Field(default_factory=ActionConfig)
     motor: MotorConfig = Field(default_factory=MotorConfig)
     randomize: RandomizeConfig = Field(default_factory=RandomizeConfig)
+    terrain: TerrainConfig = Field(default_factory=TerrainConfig)
     gait: GaitConfig = Field(default_factory=GaitConfig)
     reward: RewardWeights = Field(default_factory=RewardWeights)
 

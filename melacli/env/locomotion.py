@@ -17,12 +17,13 @@ import numpy as np
 from melacli.config import deep_merge
 from melacli.env import layout, poses, robot
 from melacli.env import rewards as R
-from melacli.env.config import EnvConfig
+from melacli.env.config import EnvConfig, TerrainConfig
 from melacli.env.control import ActionFilter, ActionMap, reference_rate
 from melacli.env.gait import ReferenceGait
 from melacli.env.motor import MotorModel
 from melacli.env.physics import Physics, quat_to_mat, rot_z, yaw_of
 from melacli.env.randomize import Randomizer
+from melacli.env.terrain import Terrain, add_boxes
 from melacli.env.tasks import default_env_config_dict, get_task, observed_fields
 
 SPIN_MIN_DIST_M = 0.05
@@ -30,9 +31,15 @@ SPIN_MIN_DIST_M = 0.05
 (``LocomotionEnv.reference_steer``): the goal's bearing is ill-defined there."""
 
 
-def load_model(path: str | None = None) -> mujoco.MjModel:
-    """Compile the Jueying scene (or another MJCF at ``path``)."""
-    return mujoco.MjModel.from_xml_path(str(path or robot.scene_path()))
+def load_model(path: str | None = None, terrain: TerrainConfig | None = None) -> mujoco.MjModel:
+    """Compile the Jueying scene (or another MJCF at ``path``), with the training terrain's
+    boxes (:func:`melacli.env.terrain.add_boxes`) when ``terrain`` is given and enabled."""
+    file = str(path or robot.scene_path())
+    if terrain is None or not terrain.enabled:
+        return mujoco.MjModel.from_xml_path(file)
+    spec = mujoco.MjSpec.from_file(file)
+    add_boxes(spec, terrain)
+    return spec.compile()
 
 
 def make_config(task: str, config: EnvConfig | dict[str, Any] | None) -> EnvConfig:
@@ -74,7 +81,7 @@ class LocomotionEnv(gym.Env):
     ) -> None:
         self.spec_task = get_task(task)
         self.cfg = make_config(task, config)
-        self.model = model if model is not None else load_model()
+        self.model = model if model is not None else load_model(terrain=self.cfg.terrain)
         self.model.opt.timestep = self.cfg.physics_dt
         self.physics = Physics(self.model)
         self.period = 1.0 / self.cfg.policy_hz
@@ -114,6 +121,8 @@ class LocomotionEnv(gym.Env):
             else None
         )
         """Domain randomisation (``env.randomize``), None when off: :mod:`melacli.env.randomize`."""
+        self.terrain = Terrain(self.model, self.cfg.terrain) if self.cfg.terrain.enabled else None
+        """The training terrain's boxes (``env.terrain``), None when off: :mod:`melacli.env.terrain`."""
         self.randomization = np.zeros(0)
         """This episode's randomisation draws (``melacli.env.randomize.DRAW_NAMES``)."""
         self._rate_limit = float(self.cfg.speed_limit)
@@ -227,6 +236,8 @@ class LocomotionEnv(gym.Env):
         mujoco.mj_resetData(m, d)
         if self.randomizer is not None:
             self.randomization = self.randomizer.reset(rng)
+        if self.terrain is not None:
+            self.terrain.reset(d, rng)
         init = self.spec_task.init
         mode = opts.get("pose")
         if mode is None:

@@ -118,11 +118,12 @@ class VectorEnv(BatchEnv):
         if n_envs < 1:
             raise MelaError(f"n_envs: {n_envs} must be at least 1")
         cfg = make_config(task, config)
-        # randomisation and the torque-speed envelope edit each env's model
+        # randomisation and the torque-speed envelope edit each env's model (the terrain's
+        # boxes move in each env's data)
         share_model = share_model and not cfg.randomize.enabled and cfg.motor.model == "peak"
-        model = load_model() if share_model else None
+        model = load_model(terrain=cfg.terrain) if share_model else None
         envs = [
-            LocomotionEnv(task, cfg, model=model if share_model else load_model())
+            LocomotionEnv(task, cfg, model=model if share_model else load_model(terrain=cfg.terrain))
             for _ in range(n_envs)
         ]
         self._setup(envs, n_threads, seed, path)

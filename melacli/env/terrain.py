@@ -1,0 +1,127 @@
+"""Uneven ground in training (``env.terrain``): static boxes placed at random each episode.
+
+The model is compiled once with ``n_boxes`` boxes (:func:`add_boxes`), each the one geom of its
+own mocap body named ``terrain0`` ..., their sizes cycled from ``sizes_m``. Each episode
+(:meth:`Terrain.reset`, from a generator seeded by the env's own, so the same seed gives the same
+ground), with probability ``share`` every box is moved to a random place within ``field_m`` of
+the start, turned to a random heading, tilted by up to ``max_tilt_deg`` in roll and pitch and
+sunk so that its highest point is ``top_m`` above the floor: low steps, slabs and ramps poking
+out of the floor, like the paper's inclined slabs and seesaw (fig. S14). Otherwise the boxes
+are parked under the floor and the episode is on flat ground. No part of a box lies within
+``clear_m`` of the start (its centre is pushed out to ``clear_m`` plus its half-diagonal), so
+the robot never starts on or in one.
+
+Why mocap bodies: a box moves by its ``data.mocap_pos`` / ``mocap_quat``, with no recompilation,
+and collides where it is. (Moving a world-body geom's ``model.geom_pos`` does not work: the
+world body's collision tree is built at compile time, so the robot would walk through it.)
+Mocap bodies never collide with the floor or each other (neither has degrees of freedom), and
+``mjSTATE_INTEGRATION`` holds their poses, so a saved env state holds the ground too.
+
+The rewards still measure heights from the floor plane (z = 0): on a box a stance foot looks
+lifted and the trunk high. The paper's rewards have no terrain map either.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from melacli.env.config import TerrainConfig
+from melacli.env.poses import rpy_to_quat
+
+PREFIX = "terrain"
+"""Geom names of the boxes: ``terrain0``, ``terrain1``, ..."""
+PARK_Z = -5.0
+"""Where unused boxes wait (m): under the floor, out of every contact."""
+_CONTACT = {"contype": 2, "conaffinity": 3}  # as the floor: the robot collides, the world not
+
+
+def add_boxes(spec: mujoco.MjSpec, cfg: TerrainConfig) -> None:
+    """Add ``cfg.n_boxes`` boxes, each the one geom of its own mocap body, parked, to ``spec``."""
+    for i in range(cfg.n_boxes):
+        sx, sy, sz = cfg.sizes_m[i % len(cfg.sizes_m)]
+        body = spec.worldbody.add_body(name=f"{PREFIX}{i}", mocap=True, pos=[0.0, 0.0, PARK_Z])
+        body.add_geom(
+            name=f"{PREFIX}{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[sx / 2, sy / 2, sz / 2],
+            rgba=[0.6, 0.6, 0.55, 1],
+            condim=3,
+            friction=[1.0, 0.02, 0.001],
+            **_CONTACT,
+        )
+
+
+def box_ids(model: mujoco.MjModel, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """((n,) geom ids, (n,) mocap ids) of the boxes ``terrain0`` ... in ``model``; None if any
+    is missing."""
+    geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{PREFIX}{i}") for i in range(n)]
+    bodies = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{PREFIX}{i}") for i in range(n)]
+    if min(geoms + bodies, default=0) < 0 or min(model.body_mocapid[bodies], default=0) < 0:
+        return None
+    return np.array(geoms), model.body_mocapid[bodies].copy()
+
+
+class Terrain:
+    """The boxes of one env, placed anew each episode.
+
+    Args:
+        model: the env's ``MjModel``, compiled with :func:`add_boxes` (read only).
+        cfg: the terrain config.
+    """
+
+    def __init__(self, model: mujoco.MjModel, cfg: TerrainConfig) -> None:
+        ids = box_ids(model, cfg.n_boxes)
+        if ids is None:
+            from melacli.errors import MelaError
+
+            raise MelaError(
+                f"env.terrain: the model lacks the {cfg.n_boxes} boxes '{PREFIX}0' ...; "
+                "build it with melacli.env.locomotion.load_model(terrain=cfg)"
+            )
+        self.cfg = cfg
+        self.ids, self.mocap = ids
+        self.half = model.geom_size[self.ids].copy()  # (n, 3) m
+
+    def reset(
+        self, data: mujoco.MjData, parent: np.random.Generator, start_xy: tuple[float, float] = (0, 0)
+    ) -> bool:
+        """Place (or park) every box in ``data`` for a new episode (a generator seeded from
+        ``parent``); returns whether this episode has boxes. Call after ``mj_resetData``."""
+        c = self.cfg
+        rng = np.random.default_rng(int(parent.integers(2**63)))
+        n = len(self.ids)
+        on = bool(rng.random() < c.share)
+        if not on:
+            data.mocap_pos[self.mocap] = [0.0, 0.0, PARK_Z]
+            data.mocap_quat[self.mocap] = [1.0, 0.0, 0.0, 0.0]
+            return False
+        xy = rng.uniform(-c.field_m, c.field_m, (n, 2))
+        yaw = rng.uniform(-math.pi, math.pi, n)
+        lim = math.radians(c.max_tilt_deg)
+        roll, pitch = rng.uniform(-lim, lim, n), rng.uniform(-lim, lim, n)
+        top = rng.uniform(*c.top_m, n)
+        mat = np.empty(9)
+        for i in range(n):
+            q = rpy_to_quat(roll[i], pitch[i], yaw[i])
+            mujoco.mju_quat2Mat(mat, q)
+            reach_z = float(np.abs(mat.reshape(3, 3)[2]) @ self.half[i])  # top corner over centre
+            # keep the whole box (any corner, tilted: within its half-diagonal) clear of the start
+            need = c.clear_m + float(np.linalg.norm(self.half[i]))
+            d = float(np.hypot(*xy[i]))
+            if d < need:
+                xy[i] = (xy[i] / d if d > 1e-9 else np.array([1.0, 0.0])) * need
+            data.mocap_pos[self.mocap[i]] = [
+                start_xy[0] + xy[i, 0],
+                start_xy[1] + xy[i, 1],
+                top[i] - reach_z,
+            ]
+            data.mocap_quat[self.mocap[i]] = q
+        return True
+
+    def placed(self, data: mujoco.MjData) -> bool:
+        """Whether the boxes are out in ``data`` (this episode has boxes), not parked."""
+        return bool(np.any(data.mocap_pos[self.mocap, 2] > PARK_Z / 2))

@@ -1,0 +1,144 @@
+"""The training terrain (``env.terrain``): boxes placed reproducibly within their ranges, clear
+of the start, parked when an episode is flat, stood on by the robot, saved and restored exactly,
+and nothing at all when off."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from melacli.env.config import EnvConfig
+from melacli.env.locomotion import LocomotionEnv, load_model
+from melacli.env.poses import lowest_point
+from melacli.env.terrain import PARK_Z, PREFIX, Terrain
+
+ON = {"enabled": True, "share": 1.0}
+
+
+def _env(**terrain) -> LocomotionEnv:
+    return LocomotionEnv("target-following", {"terrain": {**ON, **terrain}})
+
+
+def _corners(env: LocomotionEnv) -> np.ndarray:
+    """(n, 8, 3) world corners of every box."""
+    t = env.terrain
+    assert t is not None
+    d = env.physics.data
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    out = []
+    for g in t.ids:
+        r = d.geom_xmat[g].reshape(3, 3)
+        out.append(d.geom_xpos[g] + (signs * env.model.geom_size[g]) @ r.T)
+    return np.array(out)
+
+
+def test_off_by_default_and_model_has_no_boxes() -> None:
+    env = LocomotionEnv("target-following")
+    assert env.terrain is None
+    assert mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, f"{PREFIX}0") == -1
+
+
+def test_boxes_lie_in_their_ranges_and_clear_of_the_start() -> None:
+    cfg = EnvConfig().terrain.model_copy(update=ON)
+    env = _env()
+    assert len(env.terrain.ids) == cfg.n_boxes
+    lim = math.radians(cfg.max_tilt_deg)
+    for seed in range(5):
+        env.reset(seed=seed)
+        assert env.terrain.placed(env.physics.data)
+        c = _corners(env)
+        top = c[:, :, 2].max(axis=1)
+        assert np.all(top >= cfg.top_m[0] - 1e-9) and np.all(top <= cfg.top_m[1] + 1e-9)
+        pos = env.physics.data.geom_xpos[env.terrain.ids]
+        assert np.all(np.abs(pos[:, :2]) <= cfg.field_m + 2.0)  # pushed out at most to clear
+        # no corner of any box within clear_m of the start (the robot's start is the origin)
+        assert np.hypot(c[:, :, 0], c[:, :, 1]).min() >= cfg.clear_m - 1e-9
+        # tilt: the box's z axis within max_tilt of vertical in roll and pitch together
+        for g in env.terrain.ids:
+            r = env.physics.data.geom_xmat[g]
+            z_axis = r.reshape(3, 3)[:, 2]
+            assert math.acos(min(1.0, z_axis[2])) <= math.hypot(lim, lim) + 1e-9
+        # the robot starts on the floor (its lowest point just above it), not on or in a box
+        assert lowest_point(env.physics) == pytest.approx(0.002, abs=1e-6)
+
+
+def test_same_seed_same_ground_other_seed_other_ground() -> None:
+    a, b = _env(), _env()
+    a.reset(seed=3)
+    b.reset(seed=3)
+    pa = a.physics.data.mocap_pos.copy()
+    assert np.array_equal(pa, b.physics.data.mocap_pos)
+    assert np.array_equal(a.physics.data.mocap_quat, b.physics.data.mocap_quat)
+    b.reset(seed=4)
+    assert not np.allclose(pa, b.physics.data.mocap_pos)
+
+
+def test_flat_episodes_park_every_box_under_the_floor() -> None:
+    env = _env(share=0.0)
+    env.reset(seed=0)
+    assert not env.terrain.placed(env.physics.data)
+    assert np.all(env.physics.data.geom_xpos[env.terrain.ids][:, 2] == PARK_Z)
+    share = _env(share=0.5)
+    on = []
+    for s in range(40):
+        share.reset(seed=s)
+        on.append(share.terrain.placed(share.physics.data))
+    assert 10 < sum(on) < 30
+
+
+def test_robot_stands_on_a_box() -> None:
+    """A flat 8 cm box moved under the standing robot carries it: the trunk ends ~8 cm higher."""
+    heights = []
+    for top in (None, 0.08):
+        env = LocomotionEnv(
+            "fall-recovery",
+            {"terrain": {**ON, "n_boxes": 1, "sizes_m": [(1.5, 1.5, 0.2)]}},
+        )
+        env.reset(seed=0, options={"pose": "stand", "yaw": 0.0})
+        d = env.physics.data
+        k = env.terrain.mocap[0]
+        if top is None:
+            d.mocap_pos[k] = [0.0, 0.0, PARK_Z]
+        else:
+            d.mocap_pos[k] = [0.0, 0.0, top - 0.1]
+            d.mocap_quat[k] = [1, 0, 0, 0]
+            a = env.physics.idx.root_qpos
+            env.physics.data.qpos[a + 2] += top
+            mujoco.mj_forward(env.model, env.physics.data)
+        for _ in range(25):
+            env.step(np.zeros(12))
+        heights.append(env.physics.base_pos()[2])
+    assert heights[1] - heights[0] == pytest.approx(0.08, abs=0.01)
+
+
+def test_state_round_trip_restores_the_ground() -> None:
+    a = _env()
+    a.reset(seed=7)
+    snap = a.get_state()
+    pos = a.physics.data.geom_xpos[a.terrain.ids].copy()
+    a.reset(seed=8)
+    assert not np.array_equal(a.physics.data.geom_xpos[a.terrain.ids], pos)
+    a.set_state(snap)
+    assert np.array_equal(a.physics.data.geom_xpos[a.terrain.ids], pos)
+
+
+def test_terrain_on_a_model_without_boxes_is_a_clear_error() -> None:
+    from melacli.errors import MelaError
+
+    cfg = EnvConfig.model_validate({"terrain": ON})
+    with pytest.raises(MelaError, match="env.terrain"):
+        Terrain(load_model(), cfg.terrain)
+    assert Terrain(load_model(terrain=cfg.terrain), cfg.terrain).ids.shape == (cfg.terrain.n_boxes,)
+
+
+@pytest.mark.parametrize(
+    ("terrain", "field"),
+    [({"top_m": [0.2, 0.1]}, "top_m"), ({"sizes_m": [[0.4, 0.4, 0.0]]}, "sizes_m")],
+)
+def test_bad_ranges_name_the_field(terrain: dict, field: str) -> None:
+    with pytest.raises(ValidationError, match=field):
+        EnvConfig.model_validate({"terrain": terrain})
