@@ -23,8 +23,8 @@ from melacli.env.gait import ReferenceGait
 from melacli.env.motor import MotorModel
 from melacli.env.physics import Physics, quat_to_mat, rot_z, yaw_of
 from melacli.env.randomize import Randomizer
-from melacli.env.terrain import Terrain, add_boxes
 from melacli.env.tasks import default_env_config_dict, get_task, observed_fields
+from melacli.env.terrain import Terrain, add_boxes
 
 SPIN_MIN_DIST_M = 0.05
 """Within this distance of the goal (m) the on-the-spot reference does not turn
@@ -122,7 +122,7 @@ class LocomotionEnv(gym.Env):
         )
         """Domain randomisation (``env.randomize``), None when off: :mod:`melacli.env.randomize`."""
         self.terrain = Terrain(self.model, self.cfg.terrain) if self.cfg.terrain.enabled else None
-        """The training terrain's boxes (``env.terrain``), None when off: :mod:`melacli.env.terrain`."""
+        """The training terrain (``env.terrain``), None when off: :mod:`melacli.env.terrain`."""
         self.randomization = np.zeros(0)
         """This episode's randomisation draws (``melacli.env.randomize.DRAW_NAMES``)."""
         self._rate_limit = float(self.cfg.speed_limit)

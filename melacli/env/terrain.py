@@ -24,7 +24,6 @@ lifted and the trunk high. The paper's rewards have no terrain map either.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import mujoco
 import numpy as np
@@ -86,11 +85,10 @@ class Terrain:
         self.ids, self.mocap = ids
         self.half = model.geom_size[self.ids].copy()  # (n, 3) m
 
-    def reset(
-        self, data: mujoco.MjData, parent: np.random.Generator, start_xy: tuple[float, float] = (0, 0)
-    ) -> bool:
+    def reset(self, data: mujoco.MjData, parent: np.random.Generator) -> bool:
         """Place (or park) every box in ``data`` for a new episode (a generator seeded from
-        ``parent``); returns whether this episode has boxes. Call after ``mj_resetData``."""
+        ``parent``) around the start, the world origin, where every episode begins; returns
+        whether this episode has boxes. Call after ``mj_resetData``."""
         c = self.cfg
         rng = np.random.default_rng(int(parent.integers(2**63)))
         n = len(self.ids)
@@ -114,11 +112,7 @@ class Terrain:
             d = float(np.hypot(*xy[i]))
             if d < need:
                 xy[i] = (xy[i] / d if d > 1e-9 else np.array([1.0, 0.0])) * need
-            data.mocap_pos[self.mocap[i]] = [
-                start_xy[0] + xy[i, 0],
-                start_xy[1] + xy[i, 1],
-                top[i] - reach_z,
-            ]
+            data.mocap_pos[self.mocap[i]] = [xy[i, 0], xy[i, 1], top[i] - reach_z]
             data.mocap_quat[self.mocap[i]] = q
         return True
 

@@ -121,9 +121,11 @@ class VectorEnv(BatchEnv):
         # randomisation and the torque-speed envelope edit each env's model (the terrain's
         # boxes move in each env's data)
         share_model = share_model and not cfg.randomize.enabled and cfg.motor.model == "peak"
-        model = load_model(terrain=cfg.terrain) if share_model else None
+        shared = load_model(terrain=cfg.terrain) if share_model else None
         envs = [
-            LocomotionEnv(task, cfg, model=model if share_model else load_model(terrain=cfg.terrain))
+            LocomotionEnv(
+                task, cfg, model=shared if shared is not None else load_model(terrain=cfg.terrain)
+            )
             for _ in range(n_envs)
         ]
         self._setup(envs, n_threads, seed, path)
