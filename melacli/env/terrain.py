@@ -32,7 +32,7 @@ from melacli.env.config import TerrainConfig
 from melacli.env.poses import rpy_to_quat
 
 PREFIX = "terrain"
-"""Geom names of the boxes: ``terrain0``, ``terrain1``, ..."""
+"""Names of the boxes (each mocap body and its geom): ``terrain0``, ``terrain1``, ..."""
 PARK_Z = -5.0
 """Where unused boxes wait (m): under the floor, out of every contact."""
 _CONTACT = {"contype": 2, "conaffinity": 3}  # as the floor: the robot collides, the world not

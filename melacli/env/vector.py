@@ -121,10 +121,10 @@ class VectorEnv(BatchEnv):
         # randomisation and the torque-speed envelope edit each env's model (the terrain's
         # boxes move in each env's data)
         share_model = share_model and not cfg.randomize.enabled and cfg.motor.model == "peak"
-        shared = load_model(terrain=cfg.terrain) if share_model else None
+        model = load_model(terrain=cfg.terrain) if share_model else None
         envs = [
             LocomotionEnv(
-                task, cfg, model=shared if shared is not None else load_model(terrain=cfg.terrain)
+                task, cfg, model=model if share_model else load_model(terrain=cfg.terrain)
             )
             for _ in range(n_envs)
         ]
