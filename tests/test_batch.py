@@ -105,6 +105,17 @@ CONFIGS = [
     ),
     # target following's reference turning towards its (moving) goal
     ("target-following", {**SHORT, "goal_motion": [0.2, 0.6], "gait": {"heading_gain": 2.0}}),
+    # the yaw-velocity term tracking a yaw rate towards near goals, the reference on the spot
+    (
+        "target-following",
+        {
+            **SHORT,
+            "yaw_rate_gain": 2.0,
+            "goal_near_share": 0.5,
+            "reward": {"yaw_velocity": 0.1},
+            "gait": {"spin_rate": 1.0},
+        },
+    ),
 ]
 
 

@@ -530,6 +530,38 @@ def test_on_the_spot_reference_near_the_goal_or_far_off_its_bearing(make_env) ->
     assert trot.reference_steer() == (1.0, 0.0, 0.0)
 
 
+def test_yaw_velocity_term_tracks_a_turn_towards_the_goal(make_env) -> None:
+    """``yaw_rate_gain`` 2: the yaw-velocity term's target is clip(-2 e, -1.5, 1.5) rad/s for a
+    bearing error e, near goals included, 0 on the goal; off (the paper) it is 0."""
+    from melacli.env.locomotion import SPIN_MIN_DIST_M
+    from melacli.env.rewards import ALPHA
+
+    env = make_env("target-following", yaw_rate_gain=2.0)
+    env.reset(seed=3, options={"goal": (4.0, 0.0), "pose": "gait", "yaw": 0.0})
+    base, yaw = env.physics.base_pos()[:2], env.physics.yaw()
+    # 0.25 m away (inside goal_reached), 90 deg to the left: the full left rate
+    env.goal = base + 0.25 * np.array([math.cos(yaw + math.pi / 2), math.sin(yaw + math.pi / 2)])
+    assert env.desired_yaw_rate() == pytest.approx(1.5)
+    # 3 m away, 20 deg to the right: -2 x 20 deg, under the cap
+    env.goal = base + 3.0 * np.array([math.cos(yaw - 0.35), math.sin(yaw - 0.35)])
+    assert env.desired_yaw_rate() == pytest.approx(-0.7, abs=1e-9)
+    # on the goal: no turn
+    env.goal = base + np.array([0.5 * SPIN_MIN_DIST_M, 0.0])
+    assert env.desired_yaw_rate() == 0.0
+    # the term scores the yaw rate against that target
+    env.goal = base + np.array([0.0, 3.0])
+    _, _, _, _, info = env.step(np.zeros(12, np.float32))
+    target = env.desired_yaw_rate()
+    want = math.exp(ALPHA["yaw_velocity"] * (env.physics.yaw_rate_world() - target) ** 2)
+    assert target > 0
+    assert info["reward_terms"]["yaw_velocity"] == pytest.approx(want, rel=1e-9)
+    # off (the paper): the target is 0, and trotting never has one
+    assert make_env("target-following").desired_yaw_rate() == 0.0
+    trot = make_env("trotting", yaw_rate_gain=2.0)
+    trot.reset(seed=0)
+    assert trot.desired_yaw_rate() == 0.0
+
+
 def test_near_goals_share_and_distance(make_env) -> None:
     """``goal_near_share`` 1: every goal is drawn 0.15-0.3 m from the start, at bearings all
     round; 0.5: about half of them."""

@@ -328,11 +328,7 @@ class BatchStepper:
         if not self.envs[0]._spin_rate:
             return self.gait.joint_references(phase, turns)
         g = self.cfg.gait
-        d = self._goal - base_xy
-        d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
-        err = yaw - np.arctan2(d[:, 1], d[:, 0])
-        err = err - (2 * math.pi) * np.round(err / (2 * math.pi))
-        err = np.where(d2 > SPIN_MIN_DIST_M**2, err, 0.0)
+        err, d2 = self._goal_bearing_errors(yaw, base_xy)
         lim = math.radians(g.spin_deg)
         on_spot = d2 <= self.cfg.goal_reached**2
         f = np.clip(-err / lim, -1.0, 1.0)
@@ -343,6 +339,17 @@ class BatchStepper:
             np.where(on_spot, g.spin_rate * f, 0.0),
             np.where(on_spot, 0.0, 1.0),
         )
+
+    def _goal_bearing_errors(
+        self, yaw: np.ndarray, base_xy: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """((n,) yaw minus the goal's bearing (rad, wrapped; 0 within ``SPIN_MIN_DIST_M``),
+        (n,) squared distance to the goal (m^2)): ``LocomotionEnv._goal_bearing_error``."""
+        d = self._goal - base_xy
+        d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+        err = yaw - np.arctan2(d[:, 1], d[:, 0])
+        err = err - (2 * math.pi) * np.round(err / (2 * math.pi))
+        return np.where(d2 > SPIN_MIN_DIST_M**2, err, 0.0), d2
 
     def _goal_dir_body(self, rot: dict[str, np.ndarray], base_xy: np.ndarray) -> np.ndarray:
         """(n, 3) unit vector from the base to the goal in the body frame (heading term)."""
@@ -521,6 +528,11 @@ class BatchStepper:
         if "yaw_velocity" in w:
             s.yaw_rate = rot["r20"] * ang_vel[:, 0] + rot["r21"] * ang_vel[:, 1]
             s.yaw_rate = s.yaw_rate + rot["r22"] * ang_vel[:, 2]
+            gain = self.envs[0]._yaw_rate_gain
+            if gain:
+                err = self._goal_bearing_errors(yaw, base_xy)[0]
+                m = self.cfg.yaw_rate_max
+                s.yaw_rate_target = np.clip(-gain * err, -m, m)
         if "foot_clearance" in w:
             s.foot_height = self._foot_xpos[:, :, 2] - self._foot_radius
             s.foot_vel = self._foot_vel()

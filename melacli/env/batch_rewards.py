@@ -56,6 +56,7 @@ class BatchRewardInputs:
     contact_ref: np.ndarray | None = None  # (n, 4) bool, reference gait
     goal_dir_body: np.ndarray | None = None  # (n, 3) unit vector base -> goal, body frame
     goal_xy: np.ndarray | None = None  # (n, 2) m
+    yaw_rate_target: np.ndarray | None = None  # (n,) rad/s; None: 0 (the paper)
 
 
 def _need(x: np.ndarray | None, name: str) -> np.ndarray:
@@ -95,7 +96,8 @@ def body_contact(s: BatchRewardInputs) -> np.ndarray:
 
 
 def yaw_velocity(s: BatchRewardInputs) -> np.ndarray:
-    return phi(_need(s.yaw_rate, "yaw_rate"), 0.0, ALPHA["yaw_velocity"])
+    target = 0.0 if s.yaw_rate_target is None else s.yaw_rate_target
+    return phi(_need(s.yaw_rate, "yaw_rate"), target, ALPHA["yaw_velocity"])
 
 
 def foot_clearance(s: BatchRewardInputs) -> np.ndarray:

@@ -282,6 +282,18 @@ class EnvConfig(StrictModel):
     goal_reached: float = Field(
         0.3, ge=0, description="within this distance the desired velocity is the goal's own (m)"
     )
+    yaw_rate_gain: float = Field(
+        0.0,
+        ge=0.0,
+        le=20.0,
+        description="target following: the yaw-velocity term tracks a desired yaw rate "
+        "clip(-yaw_rate_gain * bearing error (rad), -yaw_rate_max, yaw_rate_max) (rad/s) "
+        "towards the goal, near goals included (none within 0.05 m), instead of 0 (the paper); "
+        "0: off (the paper)",
+    )
+    yaw_rate_max: float = Field(
+        1.5, gt=0.0, le=5.0, description="largest desired yaw rate of yaw_rate_gain (rad/s)"
+    )
     goal_motion: Range = Field(
         (0.0, 0.0),
         description="speed range of a moving goal in training (m/s): each episode draws a speed "

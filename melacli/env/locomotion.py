@@ -97,6 +97,7 @@ class LocomotionEnv(gym.Env):
         self._heading_gain = float(self.cfg.gait.heading_gain) if self.spec_task.uses_gait else 0.0
         self._heading_turn_max = float(self.cfg.gait.heading_turn_max)
         self._spin_rate = float(self.cfg.gait.spin_rate) if self.spec_task.uses_goal else 0.0
+        self._yaw_rate_gain = float(self.cfg.yaw_rate_gain) if self.spec_task.uses_goal else 0.0
         self.weights = {k: v for k, v in self.cfg.reward.model_dump().items() if v != 0.0}
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (layout.OBS_DIM,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (layout.ACT_DIM,), np.float32)
@@ -199,17 +200,33 @@ class LocomotionEnv(gym.Env):
         within ``SPIN_MIN_DIST_M`` of the goal, where its bearing is ill-defined); otherwise a
         full stride turning by :meth:`reference_turn`."""
         if self._spin_rate:
-            p = self.physics.base_pos()
-            dx, dy = float(self.goal[0] - p[0]), float(self.goal[1] - p[1])
-            d2 = dx * dx + dy * dy
+            err, d2 = self._goal_bearing_error()
             if d2 <= self.cfg.goal_reached**2:
                 g = self.cfg.gait
-                err = 0.0
-                if d2 > SPIN_MIN_DIST_M**2:
-                    err = math.remainder(self.physics.yaw() - math.atan2(dy, dx), 2 * math.pi)
                 f = min(1.0, max(-1.0, -err / math.radians(g.spin_deg)))
                 return 0.0, g.spin_turn * f, self._spin_rate * f
         return 1.0, self.reference_turn(), 0.0
+
+    def _goal_bearing_error(self) -> tuple[float, float]:
+        """(the trunk's yaw minus the goal's bearing (rad, wrapped; 0 within
+        ``SPIN_MIN_DIST_M`` of the goal, where the bearing is ill-defined), the squared
+        distance to the goal (m^2))."""
+        p = self.physics.base_pos()
+        dx, dy = float(self.goal[0] - p[0]), float(self.goal[1] - p[1])
+        d2 = dx * dx + dy * dy
+        if d2 <= SPIN_MIN_DIST_M**2:
+            return 0.0, d2
+        return math.remainder(self.physics.yaw() - math.atan2(dy, dx), 2 * math.pi), d2
+
+    def desired_yaw_rate(self) -> float:
+        """The yaw-velocity term's target (rad/s, world z): with ``env.yaw_rate_gain`` in
+        target following ``clip(-gain * bearing error, -yaw_rate_max, yaw_rate_max)``, turning
+        towards the goal at any distance (0 within ``SPIN_MIN_DIST_M``); otherwise 0 (the
+        paper: the term penalises any yaw rate)."""
+        if not self._yaw_rate_gain:
+            return 0.0
+        m = self.cfg.yaw_rate_max
+        return min(m, max(-m, -self._yaw_rate_gain * self._goal_bearing_error()[0]))
 
     def _velocity_frame_yaw(self, yaw: float) -> float:
         """Yaw (rad) of the frame the base velocity is observed in: the desired velocity's
@@ -439,6 +456,7 @@ class LocomotionEnv(gym.Env):
             contact_ref=self.gait.contact_reference(phase) if "contact_reference" in w else None,
             goal_dir_body=goal_dir,
             goal_xy=self.goal if "goal_position" in w else None,
+            yaw_rate_target=self.desired_yaw_rate() if "yaw_velocity" in w else 0.0,
         )
 
     # --- exact save / restore (resumable training) -------------------------------------------

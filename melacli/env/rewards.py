@@ -65,6 +65,7 @@ class RewardInputs:
     contact_ref: np.ndarray | None = None  # (4,) bool
     goal_dir_body: np.ndarray | None = None  # (3,) unit vector base -> goal, body frame
     goal_xy: np.ndarray | None = None  # (2,)
+    yaw_rate_target: float = 0.0  # rad/s, world z (``env.yaw_rate_gain``; the paper: 0)
 
 
 def base_pose(s: RewardInputs) -> float:
@@ -98,7 +99,9 @@ def body_contact(s: RewardInputs) -> float:
 
 
 def yaw_velocity(s: RewardInputs) -> float:
-    return phi(float(s.yaw_rate), 0.0, ALPHA["yaw_velocity"])
+    """phi(yaw rate, desired yaw rate): 0 in the paper, towards the goal with
+    ``env.yaw_rate_gain``."""
+    return phi(float(s.yaw_rate), float(s.yaw_rate_target), ALPHA["yaw_velocity"])
 
 
 def foot_clearance(s: RewardInputs) -> float:
