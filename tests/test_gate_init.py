@@ -172,6 +172,29 @@ def test_prior_term_keeps_the_actor_near_its_start(one_torch_thread) -> None:
     assert moved[50.0] < 0.5 * moved[0.0]
 
 
+def test_symmetric_prior_targets_the_mirror_symmetric_part_of_the_start() -> None:
+    """``prior_symmetric``: the term is mean_b ||tanh mu(s) - (t(s) + M t(M s)) / 2||^2 with
+    t = tanh mu_prior, computed here by hand with the symmetry module's numpy maps."""
+    from melacli.env import symmetry
+
+    actor = _mela(6)
+    sac = SAC(SACConfig(prior_coef=1.0, prior_symmetric=True, autocast_bf16=False), actor)
+    obs = _batch(2)["obs"]
+    with torch.no_grad():
+        mean = actor(obs)[0] + 0.1  # a moved actor
+        t = torch.tanh(sac.prior(obs)[0]).numpy()
+        mirrored = torch.from_numpy(symmetry.mirror_obs(obs.numpy())).float()
+        tm = symmetry.mirror_action(torch.tanh(sac.prior(mirrored)[0]).numpy())
+        target = 0.5 * (t + tm)
+        want = float(((torch.tanh(mean).numpy() - target) ** 2).sum(-1).mean())
+        assert float(sac._prior_loss(obs, mean)) == pytest.approx(want, rel=1e-5)
+        # an asymmetric start: the symmetric target differs from the plain one
+        plain = SAC(SACConfig(prior_coef=1.0, autocast_bf16=False), _mela(6))
+        assert abs(float(plain._prior_loss(obs, mean)) - want) > 1e-4
+    with pytest.raises(ValueError, match="prior_symmetric"):
+        SAC(SACConfig(prior_coef=1.0, prior_symmetric=True), _mela(6), obs_dim=23)
+
+
 def test_prior_is_saved_and_restored_with_the_learner() -> None:
     actor = _mela(4)
     sac = SAC(SACConfig(prior_coef=1.0), actor)

@@ -34,7 +34,16 @@ class Mirror:
             return batch
         for key in ("obs", "next_obs"):
             x = batch[key]
-            x[rows] = x[rows][:, self._obs_perm] * self._obs_sign
+            x[rows] = self.obs(x[rows])
         a = batch["action"]
-        a[rows] = a[rows][:, self._act_perm] * self._act_sign
+        a[rows] = self.action(a[rows])
         return batch
+
+    def obs(self, x: torch.Tensor) -> torch.Tensor:
+        """Mirror images of observations (B, OBS_DIM)."""
+        return x[:, self._obs_perm] * self._obs_sign
+
+    def action(self, a: torch.Tensor) -> torch.Tensor:
+        """Mirror images of actions (B, 12) in [-1, 1] (or of their tanh-free means: the map
+        is a signed permutation, so it commutes with tanh)."""
+        return a[:, self._act_perm] * self._act_sign

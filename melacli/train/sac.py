@@ -28,6 +28,7 @@ from melacli.env import layout
 from melacli.env.robot import ACTION_HIGH, ACTION_LOW
 from melacli.nets import Actor, TwinQ, build_actor
 from melacli.nets.critic import stack_legacy_critic_opt_state
+from melacli.train.augment import Mirror
 from melacli.train.losses import (
     _pre_tanh_sample,
     actor_loss,
@@ -165,6 +166,11 @@ class SAC:
         self.prior: Actor | None = None
         if cfg.prior_coef > 0:
             self.prior = copy.deepcopy(self.actor).requires_grad_(False)
+        self._prior_mirror: Mirror | None = None
+        if cfg.prior_symmetric:
+            if (obs_dim, act_dim) != (layout.OBS_DIM, layout.ACT_DIM):
+                raise ValueError("sac.prior_symmetric needs the robot's observation and action")
+            self._prior_mirror = Mirror(0.0, self.device)
         self.n_updates = 0
         self._update_credit = 0.0
         self._critic_params: list[torch.Tensor] = list(self.critic.parameters())
@@ -321,12 +327,20 @@ class SAC:
         return c.prior_coef * max(0.0, 1.0 - done / c.prior_updates)
 
     def _prior_loss(self, obs: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
-        """mean_b sum_j (tanh mu(s)_j - tanh mu_prior(s)_j)^2: distance of the deterministic
-        action from the initial actor's on the batch (B, act_dim), in squared action units."""
+        """mean_b sum_j (tanh mu(s)_j - target(s)_j)^2: distance of the deterministic action
+        from the initial actor's on the batch (B, act_dim), in squared action units; the
+        target is tanh mu_prior(s), or with ``sac.prior_symmetric`` its mirror-symmetric part
+        (tanh mu_prior(s) + M tanh mu_prior(M s)) / 2."""
         assert self.prior is not None
+        m = self._prior_mirror
         with torch.no_grad(), self._autocast():
-            prior_mean = self.prior(obs)[0]
-        diff = torch.tanh(mean) - torch.tanh(prior_mean.float())
+            both = obs if m is None else torch.cat([obs, m.obs(obs)])
+            prior_mean = self.prior(both)[0]
+        target = torch.tanh(prior_mean.float())
+        if m is not None:
+            n = obs.shape[0]
+            target = 0.5 * (target[:n] + m.action(target[n:]))
+        diff = torch.tanh(mean) - target
         return diff.pow(2).sum(-1).mean()
 
     def _critic_only_tail(self, loss_q: torch.Tensor, q1: torch.Tensor) -> dict[str, float]:

@@ -72,6 +72,13 @@ class SACConfig(StrictModel):
         description="weight of the prior term: mean squared distance (summed over the 12 "
         "actions) of the deterministic action from the initial actor's (0: off, the paper)",
     )
+    prior_symmetric: bool = Field(
+        default=False,
+        description="the prior term's target is the initial actor made mirror-symmetric, "
+        "(pi0(s) + M pi0(M s)) / 2, instead of pi0(s): with sac.mirror the learned policy is "
+        "pushed towards symmetry and an asymmetric start (a left/right bias) is not held "
+        "against it",
+    )
     prior_updates: int = Field(
         default=0,
         ge=0,

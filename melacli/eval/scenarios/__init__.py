@@ -23,6 +23,7 @@ from melacli.eval.scenarios.base import TRUNK_GEOM, Scenario, ScenarioParams
 from melacli.eval.scenarios.fall_poses import FallPoses
 from melacli.eval.scenarios.locomotion import (
     LocomotionScenario,
+    SteeringCommand,
     SteeringOnSpot,
     TargetFollowing,
     VariableSpeed,
@@ -46,6 +47,10 @@ def _registry() -> dict[str, Scenario]:
         LocomotionScenario("flat", "nominal trotting on flat ground"),
         FallPoses("fall-poses", "fall recovery from the nine poses of fig. S26"),
         SteeringOnSpot("steering-on-spot", "target to the left, then to the right (fig. S4A)"),
+        SteeringCommand(
+            "steering-command",
+            "target held to the robot's left, then right: the real robot's test (Fig. 5B, S6)",
+        ),
         TargetFollowing("target-following", "note S3: straight target, then sinusoidal (40 s)"),
         VariableSpeed("variable-speed", "target speed changes every 5 s (fig. S5)"),
         Gravel("gravel", "free cubes of 0.02, 0.035, 0.05 m (fig. S14A)"),

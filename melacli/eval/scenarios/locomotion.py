@@ -193,6 +193,35 @@ class SteeringOnSpot(Scenario):
         )
 
 
+class SteeringCommand(SteeringOnSpot):
+    """The real robot's steering test (Fig. 5B, fig. S6-S7): the target is a position relative
+    to the robot (a user command), held ``radius_m`` away at ``angle_deg`` to the left of its
+    heading and, from ``switch_s``, to the right, so it never comes closer or lines up and the
+    robot turns on the spot for the whole phase. The mean yaw rate of a phase is the paper's
+    "average turning velocity" (1.6 rad/s left, -1.1 right on the real robot)."""
+
+    def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
+        assert isinstance(p, SteeringParams)
+        side = math.radians(p.angle_deg) * (1.0 if t < p.switch_s - 1e-9 else -1.0)
+        if env is None:
+            return p.radius_m * np.array([math.cos(side), math.sin(side)])
+        h = env.physics.yaw() + side
+        return env.physics.base_pos()[:2] + p.radius_m * np.array([math.cos(h), math.sin(h)])
+
+    def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
+        """Each phase turns the heading by at least 0.9 x angle_deg (90 deg) its way (left,
+        then right from the heading at the switch), no fall, and the trunk stays within
+        max_drift_m (0.75 m) of its start."""
+        assert isinstance(p, SteeringParams)
+        f = self._phase_figures(tr, p)
+        return bool(
+            math.isfinite(f["turn_rate_left_rad_s"])
+            and math.isfinite(f["turn_rate_right_rad_s"])
+            and em.fall_count(tr) == 0
+            and f["drift_m"] <= p.max_drift_m
+        )
+
+
 class TargetParams(ScenarioParams):
     episode_s: float = Field(40.0, gt=0, le=120, description="episode length (s)")
     pose: str = Field("prone", description="initial pose: gait or a fall pose of fig. S26")
