@@ -259,6 +259,55 @@ def test_steering_target_left_then_right_of_the_heading() -> None:
     assert math.degrees(bearing) == pytest.approx(-90.0, abs=1.0)
 
 
+def test_steering_command_holds_the_target_beside_the_robot() -> None:
+    """``steering-command``: the target stays radius_m (0.25 m) away at +90 deg of the
+    heading, whatever the robot does, and at -90 deg from switch_s on."""
+    s, p, env, state = make("steering-command", ["switch_s=0.2"])
+    pol = BaselineController()
+    pol.reset(env)
+    for _ in range(8):  # 0.32 s: left, then right after the hook at 0.2 s
+        s.hook(env, env.t, p, state)
+        delta = env.goal - env.physics.base_pos()[:2]
+        bearing = math.degrees(
+            math.remainder(math.atan2(delta[1], delta[0]) - env.physics.yaw(), 2 * math.pi)
+        )
+        assert np.hypot(*delta) == pytest.approx(0.25, abs=1e-9)
+        assert bearing == pytest.approx(90.0 if env.t < 0.2 - 1e-9 else -90.0, abs=1e-6)
+        a, _ = pol.act(np.zeros(25, np.float32), env)
+        env.step(a)
+
+
+def test_steering_command_success_needs_a_turn_each_way() -> None:
+    """A hand-made spin: 1 rad/s left for 6 s, then 0.5 rad/s right: both turns exceed
+    0.9 x 90 deg, turning rates 1.0 and -0.5 rad/s, a success; left throughout: a failure."""
+    from melacli.eval import metrics as em
+
+    s = get_scenario("steering-command")
+    p = s.params()
+    t = np.round(np.arange(1, 301) * 0.04, 10)
+
+    def trace(rate_right: float) -> em.Trace:
+        yaw = np.where(t <= 6.0, t, 6.0 + rate_right * (t - 6.0))
+        rate = np.where(t <= 6.0, 1.0, rate_right)
+        rpy = np.zeros((len(t), 3))
+        rpy[:, 2] = np.remainder(yaw + math.pi, 2 * math.pi) - math.pi
+        pos = np.zeros((len(t), 3))
+        pos[:, 2] = 0.48
+        data = {"time": t, "rpy": rpy, "yaw_rate": rate, "base_pos": pos}
+        data |= {"tilt": np.zeros(len(t)), "height": pos[:, 2], "trunk_contact": np.zeros(len(t))}
+        return em.Trace(data=data)
+
+    good = trace(-0.5)
+    f = s.extra_metrics(good, p)
+    # the left turn is timed from t = 0 but its heading from the first row (t = 0.04)
+    k = np.flatnonzero(t - 0.04 >= 0.9 * math.pi / 2)[0]
+    assert f["turn_rate_left_rad_s"] == pytest.approx((t[k] - 0.04) / t[k], abs=1e-9)
+    assert f["turn_rate_right_rad_s"] == pytest.approx(-0.5, abs=1e-6)
+    assert f["yaw_rate_left_rad_s"] == pytest.approx(1.0)
+    assert s.success(good, p)
+    assert not s.success(trace(1.0), p)
+
+
 def test_fall_poses_cycle_through_the_nine_poses() -> None:
     s = get_scenario("fall-poses")
     poses = [s.reset_options(s.params(), i)["pose"] for i in range(9)]
