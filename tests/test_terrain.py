@@ -90,29 +90,87 @@ def test_flat_episodes_park_every_box_under_the_floor() -> None:
     assert 10 < sum(on) < 30
 
 
+def _box_env(heights: str, top: float | None) -> LocomotionEnv:
+    """The standing robot on the floor (``top`` None) or on a flat box ``top`` m high."""
+    env = LocomotionEnv(
+        "fall-recovery",
+        {"terrain": {**ON, "n_boxes": 1, "sizes_m": [(1.5, 1.5, 0.2)], "heights": heights}},
+    )
+    env.reset(seed=0, options={"pose": "stand", "yaw": 0.0})
+    d = env.physics.data
+    k = env.terrain.mocap[0]
+    d.mocap_pos[k] = [0.0, 0.0, PARK_Z if top is None else top - 0.1]
+    d.mocap_quat[k] = [1, 0, 0, 0]
+    if top is not None:
+        d.qpos[env.physics.idx.root_qpos + 2] += top
+    mujoco.mj_forward(env.model, d)
+    return env
+
+
 def test_robot_stands_on_a_box() -> None:
     """A flat 8 cm box moved under the standing robot carries it: the trunk ends ~8 cm higher."""
     heights = []
     for top in (None, 0.08):
-        env = LocomotionEnv(
-            "fall-recovery",
-            {"terrain": {**ON, "n_boxes": 1, "sizes_m": [(1.5, 1.5, 0.2)]}},
-        )
-        env.reset(seed=0, options={"pose": "stand", "yaw": 0.0})
-        d = env.physics.data
-        k = env.terrain.mocap[0]
-        if top is None:
-            d.mocap_pos[k] = [0.0, 0.0, PARK_Z]
-        else:
-            d.mocap_pos[k] = [0.0, 0.0, top - 0.1]
-            d.mocap_quat[k] = [1, 0, 0, 0]
-            a = env.physics.idx.root_qpos
-            env.physics.data.qpos[a + 2] += top
-            mujoco.mj_forward(env.model, env.physics.data)
+        env = _box_env("ground", top)
         for _ in range(25):
             env.step(np.zeros(12))
         heights.append(env.physics.base_pos()[2])
     assert heights[1] - heights[0] == pytest.approx(0.08, abs=0.01)
+
+
+def test_reward_heights_from_the_ground_under_the_robot() -> None:
+    """Standing on a box scores the base-height term as standing on the floor with
+    ``heights = "ground"``; with "floor" the trunk is 8 cm too high and the term drops to
+    exp(-51.16 * (h - h_target)^2) of the box-raised height (table S3's alpha)."""
+    terms = {}
+    for heights in ("ground", "floor"):
+        for top in (None, 0.08):
+            env = _box_env(heights, top)
+            _, _, _, _, info = env.step(np.zeros(12))
+            terms[heights, top] = (info["reward_terms"]["base_height"], env.physics.base_pos()[2])
+    assert terms["ground", 0.08][0] == pytest.approx(terms["ground", None][0], abs=0.02)
+    assert terms["floor", None][0] == pytest.approx(terms["ground", None][0], abs=1e-12)
+    z = terms["floor", 0.08][1]
+    target = EnvConfig(task="fall-recovery").target_height
+    assert terms["floor", 0.08][0] == pytest.approx(math.exp(-51.16 * (z - target) ** 2), rel=1e-6)
+    assert terms["floor", 0.08][0] < terms["ground", 0.08][0] - 0.05
+
+
+def test_ground_heights_by_hand_and_against_mujoco_rays() -> None:
+    """A flat box's top (and the floor beside it), a pitched box's sloping face by hand, and
+    random points on random boxes against ``mju_rayGeom`` cast down from above."""
+    from melacli.env.terrain import ground_heights
+
+    half = np.array([[0.2, 0.2, 0.1], [0.5, 0.3, 0.1]])
+    th = math.radians(10.0)
+    rot = np.array(
+        [np.eye(3), [[math.cos(th), 0, math.sin(th)], [0, 1, 0], [-math.sin(th), 0, math.cos(th)]]]
+    )
+    centre = np.array([[1.0, 0.0, 0.05], [-1.0, 0.0, 0.0]])
+    xy = np.array([[1.0, 0.1], [2.0, 0.0], [-0.9, 0.0], [-1.0, 2.0]])
+    g = ground_heights(centre[None], rot[None], half, xy[None])[0]
+    # pitched about y by th: the top face is sin(th) dx + cos(th) dz = h
+    slope = (0.1 - math.sin(th) * 0.1) / math.cos(th)
+    np.testing.assert_allclose(g, [0.15, 0.0, slope, 0.0], atol=1e-12)
+    env = _env(clear_m=0.0)
+    env.reset(seed=3)
+    d, m, t = env.physics.data, env.model, env.terrain
+    pts = np.random.default_rng(0).uniform(-3, 3, (400, 2))
+    ref = np.zeros(len(pts))
+    for k, (x, y) in enumerate(pts):
+        for gid in t.ids:
+            dist = mujoco.mju_rayGeom(
+                d.geom_xpos[gid],
+                d.geom_xmat[gid],
+                m.geom_size[gid],
+                np.array([x, y, 5.0]),
+                np.array([0.0, 0.0, -1.0]),
+                mujoco.mjtGeom.mjGEOM_BOX,
+            )
+            if dist >= 0:
+                ref[k] = max(ref[k], 5.0 - dist)
+    assert np.count_nonzero(ref) > 10
+    np.testing.assert_allclose(t.ground(d, pts), ref, atol=1e-9)
 
 
 def test_state_round_trip_restores_the_ground() -> None:

@@ -32,6 +32,7 @@ from melacli.env import layout
 from melacli.env.gait import PAIR_OFFSET
 from melacli.env.locomotion import SPIN_MIN_DIST_M, LocomotionEnv
 from melacli.env.physics import _BADQACC, _BADQPOS, _BADQVEL
+from melacli.env.terrain import ground_heights
 from melacli.errors import MelaError
 
 _STATE = mujoco.mjtState.mjSTATE_QPOS | mujoco.mjtState.mjSTATE_QVEL | mujoco.mjtState.mjSTATE_ACT
@@ -154,6 +155,7 @@ class BatchStepper:
         self.weights = dict(e0.weights)
         w = self.weights
         self._feet_needed = "foot_clearance" in w or "foot_placement" in w
+        self._ground_heights = e0._ground_heights  # env.terrain.heights == "ground"
         self.period = e0.period
         self.nstep = e0.n_substeps
         self.max_steps = e0.max_steps
@@ -511,9 +513,11 @@ class BatchStepper:
         w = self.weights
         idx = self.idx
         base_xy = base[:, :2]
+        clearance = "foot_clearance" in w
+        ground = self._ground_under(base_xy, clearance) if self._ground_heights else None
         s = BR.BatchRewardInputs(
             gravity_body=gravity,
-            base_height=base[:, 2],
+            base_height=base[:, 2] if ground is None else base[:, 2] - ground[:, 0],
             base_vel=lin_world,
             base_vel_target=desired_vel if "base_velocity" in w else None,
             joint_torque=self._force[:, idx.actuators],
@@ -533,8 +537,10 @@ class BatchStepper:
                 err = self._goal_bearing_errors(yaw, base_xy)[0]
                 m = self.cfg.yaw_rate_max
                 s.yaw_rate_target = np.clip(-gain * err, -m, m)
-        if "foot_clearance" in w:
+        if clearance:
             s.foot_height = self._foot_xpos[:, :, 2] - self._foot_radius
+            if ground is not None:
+                s.foot_height = s.foot_height - ground[:, 1:]
             s.foot_vel = self._foot_vel()
         if "foot_placement" in w:
             s.foot_xy = self._foot_xpos[:, :, :2]
@@ -547,6 +553,18 @@ class BatchStepper:
         if "goal_position" in w:
             s.goal_xy = self._goal
         return s
+
+    def _ground_under(self, base_xy: np.ndarray, feet: bool) -> np.ndarray:
+        """(n, 1) or, with ``feet``, (n, 5) ground heights (m) under the trunk (and the four
+        feet) of every env: ``Terrain.ground`` per env, in one batch call."""
+        t = self.envs[0].terrain
+        assert t is not None
+        xy = base_xy[:, None, :]
+        if feet:
+            xy = np.concatenate([xy, self._foot_xpos[:, :, :2]], axis=1)
+        centre = np.stack([v.geom_xpos[t.ids] for v in self._views])
+        rot = np.stack([d.geom_xmat[t.ids] for d in self.datas]).reshape(self.n, -1, 3, 3)
+        return ground_heights(centre, rot, t.half, xy)
 
     def _terminations(self, body: np.ndarray, trunk: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """(n,) bool: ground contact (of the trunk or any non-foot geom) and tilt past the

@@ -214,6 +214,12 @@ class TerrainConfig(StrictModel):
     )
     top_m: Range = Field((0.02, 0.12), description="height of a box's highest point (m)")
     max_tilt_deg: float = Field(15.0, ge=0, le=45, description="max roll and pitch of a box (deg)")
+    heights: Literal["ground", "floor"] = Field(
+        "ground",
+        description="the rewards' trunk and foot heights measured from the ground under each "
+        "(box tops or the floor) or from the floor plane z = 0 (climbing a box then looks "
+        "like standing too high)",
+    )
 
     @field_validator("top_m")
     @classmethod

@@ -124,6 +124,8 @@ class LocomotionEnv(gym.Env):
         """Domain randomisation (``env.randomize``), None when off: :mod:`melacli.env.randomize`."""
         self.terrain = Terrain(self.model, self.cfg.terrain) if self.cfg.terrain.enabled else None
         """The training terrain (``env.terrain``), None when off: :mod:`melacli.env.terrain`."""
+        self._ground_heights = self.terrain is not None and self.cfg.terrain.heights == "ground"
+        """Whether the rewards measure heights from the ground under the robot (the boxes)."""
         self.randomization = np.zeros(0)
         """This episode's randomisation draws (``melacli.env.randomize.DRAW_NAMES``)."""
         self._rate_limit = float(self.cfg.speed_limit)
@@ -435,9 +437,18 @@ class LocomotionEnv(gym.Env):
         clearance = "foot_clearance" in w
         placement = "foot_placement" in w
         phase = self.phase
+        foot_height = p.foot_height() if clearance else _ZERO4
+        base_height = float(base[2])
+        if self._ground_heights:
+            assert self.terrain is not None
+            xy = np.vstack([base[None, :2], p.foot_pos()[:, :2]])
+            ground = self.terrain.ground(p.data, xy if clearance else xy[:1])
+            base_height -= float(ground[0])
+            if clearance:
+                foot_height = foot_height - ground[1:]
         return R.RewardInputs(
             gravity_body=p.gravity_in_body(),
-            base_height=float(base[2]),
+            base_height=base_height,
             base_vel=p.base_lin_vel_world(),
             base_vel_target=self.desired_velocity() if "base_velocity" in w else _ZERO3,
             joint_torque=p.joint_torque(),
@@ -446,7 +457,7 @@ class LocomotionEnv(gym.Env):
             foot_contacts=feet,
             body_contact=body,
             yaw_rate=p.yaw_rate_world() if "yaw_velocity" in w else 0.0,
-            foot_height=p.foot_height() if clearance else _ZERO4,
+            foot_height=foot_height,
             foot_vel=p.foot_vel_world() if clearance else _ZERO42,
             base_xy=base[:2],
             foot_xy=p.foot_pos()[:, :2] if placement else _ZERO42,

@@ -17,8 +17,12 @@ world body's collision tree is built at compile time, so the robot would walk th
 Mocap bodies never collide with the floor or each other (neither has degrees of freedom), and
 ``mjSTATE_INTEGRATION`` holds their poses, so a saved env state holds the ground too.
 
-The rewards still measure heights from the floor plane (z = 0): on a box a stance foot looks
-lifted and the trunk high. The paper's rewards have no terrain map either.
+Heights in the rewards (``heights``): with "ground" (the default) the trunk's and the feet's
+heights are measured from the ground under each (:func:`ground_heights`: the highest box top
+on the vertical through the point, or the floor), as legged_gym measures the base height over
+its terrain; with "floor" from the floor plane z = 0, so on a box a stance foot looks lifted
+and the trunk high, and climbing is penalised. The paper trains on a flat floor, where the two
+agree. The policy still observes no terrain map (neither does the paper's).
 """
 
 from __future__ import annotations
@@ -52,6 +56,39 @@ def add_boxes(spec: mujoco.MjSpec, cfg: TerrainConfig) -> None:
             friction=[1.0, 0.02, 0.001],
             **_CONTACT,
         )
+
+
+def ground_heights(
+    centre: np.ndarray, rot: np.ndarray, half: np.ndarray, xy: np.ndarray
+) -> np.ndarray:
+    """Height (m) of the ground on the vertical through each point: the highest top of the
+    boxes it passes through, or the floor (0) where it meets none (parked boxes lie under it).
+
+    Each vertical line is cut against each box by the slab method in the box's frame, so a
+    tilted box gives the height of its sloping face under the point.
+
+    Args:
+        centre: (E, n, 3) box centres (m); rot: (E, n, 3, 3) their rotations (box to world,
+            MuJoCo's ``geom_xmat``); half: (n, 3) half sizes (m); xy: (E, m, 2) points (m);
+            E envs, n boxes, m points per env.
+
+    Returns:
+        (E, m) ground heights (m), >= 0.
+    """
+    d = np.zeros((*xy.shape[:2], 1, 3))
+    d[..., 0, :2] = xy
+    d = d - centre[:, None]  # (E, m, n, 3): the point at z = 0 from each box centre, world
+    o = (d[..., None, :] @ rot[:, None])[..., 0, :]  # (E, m, n, 3) in each box's frame
+    u = rot[:, None, :, 2, :]  # (E, 1, n, 3): the world z axis in each box's frame
+    # a face parallel to the line: a tiny slope instead, so a point outside that slab gets a
+    # far negative interval, which the floor (0) then wins over
+    u = np.where(np.abs(u) < 1e-9, 1e-9, u)
+    t1 = (-half - o) / u
+    t2 = (half - o) / u
+    lo = np.minimum(t1, t2).max(axis=-1)
+    hi = np.maximum(t1, t2).min(axis=-1)
+    top = np.where(lo <= hi, hi, 0.0)  # (E, m, n): world z of each box's top on the line
+    return np.maximum(top.max(axis=-1), 0.0)
 
 
 def box_ids(model: mujoco.MjModel, n: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -115,6 +152,12 @@ class Terrain:
             data.mocap_pos[self.mocap[i]] = [xy[i, 0], xy[i, 1], top[i] - reach_z]
             data.mocap_quat[self.mocap[i]] = q
         return True
+
+    def ground(self, data: mujoco.MjData, xy: np.ndarray) -> np.ndarray:
+        """(m,) ground heights (m) under the points ``xy`` (m, 2) in this env
+        (:func:`ground_heights`)."""
+        rot = data.geom_xmat[self.ids].reshape(1, -1, 3, 3)
+        return ground_heights(data.geom_xpos[None, self.ids], rot, self.half, xy[None])[0]
 
     def placed(self, data: mujoco.MjData) -> bool:
         """Whether the boxes are out in ``data`` (this episode has boxes), not parked."""
