@@ -484,8 +484,8 @@ def test_on_the_spot_reference_near_the_goal_or_far_off_its_bearing(make_env) ->
     0) turning towards the goal with f = clip(-e / 35 deg, -1, 1): turn 0.5 f, spin 1.2 f; no
     turn within 0.05 m; farther, the full stride with the heading-holding turn. The
     joint-reference term scores that reference."""
-    from melacli.env.locomotion import SPIN_MIN_DIST_M
     from melacli.env.rewards import ALPHA
+    from melacli.env.steering import SPIN_MIN_DIST_M
 
     env = make_env("target-following", gait={"heading_gain": 2.0, "spin_rate": 1.2})
     env.reset(seed=3, options={"goal": (4.0, 0.0), "pose": "gait", "yaw": 0.0})
@@ -533,8 +533,8 @@ def test_on_the_spot_reference_near_the_goal_or_far_off_its_bearing(make_env) ->
 def test_yaw_velocity_term_tracks_a_turn_towards_the_goal(make_env) -> None:
     """``yaw_rate_gain`` 2: the yaw-velocity term's target is clip(-2 e, -1.5, 1.5) rad/s for a
     bearing error e, near goals included, 0 on the goal; off (the paper) it is 0."""
-    from melacli.env.locomotion import SPIN_MIN_DIST_M
     from melacli.env.rewards import ALPHA
+    from melacli.env.steering import SPIN_MIN_DIST_M
 
     env = make_env("target-following", yaw_rate_gain=2.0)
     env.reset(seed=3, options={"goal": (4.0, 0.0), "pose": "gait", "yaw": 0.0})

@@ -5,7 +5,9 @@ difference is the option): ``nominal``; ``randomize`` (``env.randomize.enabled``
 model edits with ``mj_setConst``, late actions, observation noise, pushes); ``envelope``
 (``env.motor.model = envelope``: ``mj_step`` in chunks of ``update_ms``); both; and ``terrain``
 (``env.terrain.enabled``: the training terrain's boxes placed at every reset, in every
-collision check; the standing robots do not reach them, so this is their cost alone). Actions are
+collision check, and the rewards' heights from the ground under the robot, by box; the standing
+robots do not reach them, so this is their cost alone) and ``terrain, floor heights`` (the same
+boxes, heights from the floor: the ground lookup's cost is the difference). Actions are
 the nominal stance with noise (sigma 0.05), so robots stand and episodes last ``episode_s``
 (resets, where the per-episode draws happen, come as often as in training). Rows are
 interleaved within each repeat and the median over repeats is reported with its ratio to
@@ -33,6 +35,7 @@ ROWS: dict[str, dict[str, Any]] = {
     "envelope": {"motor": {"model": "envelope"}},
     "randomize + envelope": {"randomize": {"enabled": True}, "motor": {"model": "envelope"}},
     "terrain": {"terrain": {"enabled": True}},
+    "terrain, floor heights": {"terrain": {"enabled": True, "heights": "floor"}},
 }
 
 

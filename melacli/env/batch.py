@@ -28,9 +28,9 @@ import mujoco
 import numpy as np
 
 from melacli.env import batch_rewards as BR
-from melacli.env import layout
+from melacli.env import layout, steering
 from melacli.env.gait import PAIR_OFFSET
-from melacli.env.locomotion import SPIN_MIN_DIST_M, LocomotionEnv
+from melacli.env.locomotion import LocomotionEnv
 from melacli.env.physics import _BADQACC, _BADQPOS, _BADQVEL
 from melacli.env.terrain import ground_heights
 from melacli.errors import MelaError
@@ -311,16 +311,11 @@ class BatchStepper:
         if not e0._heading_gain:
             return None
         if self.task.uses_goal:
-            d = self._goal - base_xy
-            err = yaw - np.arctan2(d[:, 1], d[:, 0])
-            near = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= self.cfg.goal_reached**2
+            err, d2 = steering.bearing_error(yaw, base_xy, self._goal)
+            err = np.where(d2 <= self.cfg.goal_reached**2, 0.0, err)
         else:
-            err, near = yaw - self._yaw0, None
-        err = err - (2 * math.pi) * np.round(err / (2 * math.pi))
-        if near is not None:
-            err = np.where(near, 0.0, err)
-        m = e0._heading_turn_max
-        return np.clip(-e0._heading_gain * err, -m, m)
+            err = steering.wrap(yaw - self._yaw0)
+        return steering.heading_turn(err, e0._heading_gain, e0._heading_turn_max)
 
     def _joint_pos_refs(
         self, phase: np.ndarray, yaw: np.ndarray, base_xy: np.ndarray
@@ -329,29 +324,15 @@ class BatchStepper:
         turns = self._reference_turns(yaw, base_xy)
         if not self.envs[0]._spin_rate:
             return self.gait.joint_references(phase, turns)
-        g = self.cfg.gait
-        err, d2 = self._goal_bearing_errors(yaw, base_xy)
-        lim = math.radians(g.spin_deg)
-        on_spot = d2 <= self.cfg.goal_reached**2
-        f = np.clip(-err / lim, -1.0, 1.0)
-        base = np.zeros(self.n) if turns is None else turns
-        return self.gait.joint_references(
-            phase,
-            np.where(on_spot, g.spin_turn * f, base),
-            np.where(on_spot, g.spin_rate * f, 0.0),
-            np.where(on_spot, 0.0, 1.0),
+        err, d2 = steering.bearing_error(yaw, base_xy, self._goal)
+        stride, turn, spin = steering.spin_steer(
+            err,
+            d2,
+            self.cfg.goal_reached,
+            self.cfg.gait,
+            np.zeros(self.n) if turns is None else turns,
         )
-
-    def _goal_bearing_errors(
-        self, yaw: np.ndarray, base_xy: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """((n,) yaw minus the goal's bearing (rad, wrapped; 0 within ``SPIN_MIN_DIST_M``),
-        (n,) squared distance to the goal (m^2)): ``LocomotionEnv._goal_bearing_error``."""
-        d = self._goal - base_xy
-        d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
-        err = yaw - np.arctan2(d[:, 1], d[:, 0])
-        err = err - (2 * math.pi) * np.round(err / (2 * math.pi))
-        return np.where(d2 > SPIN_MIN_DIST_M**2, err, 0.0), d2
+        return self.gait.joint_references(phase, turn, spin, stride)
 
     def _goal_dir_body(self, rot: dict[str, np.ndarray], base_xy: np.ndarray) -> np.ndarray:
         """(n, 3) unit vector from the base to the goal in the body frame (heading term)."""
@@ -534,9 +515,8 @@ class BatchStepper:
             s.yaw_rate = s.yaw_rate + rot["r22"] * ang_vel[:, 2]
             gain = self.envs[0]._yaw_rate_gain
             if gain:
-                err = self._goal_bearing_errors(yaw, base_xy)[0]
-                m = self.cfg.yaw_rate_max
-                s.yaw_rate_target = np.clip(-gain * err, -m, m)
+                err, d2 = steering.bearing_error(yaw, base_xy, self._goal)
+                s.yaw_rate_target = steering.yaw_rate_target(err, d2, gain, self.cfg.yaw_rate_max)
         if clearance:
             s.foot_height = self._foot_xpos[:, :, 2] - self._foot_radius
             if ground is not None:

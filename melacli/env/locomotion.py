@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from melacli.config import deep_merge
-from melacli.env import layout, poses, robot
+from melacli.env import layout, poses, robot, steering
 from melacli.env import rewards as R
 from melacli.env.config import EnvConfig, TerrainConfig
 from melacli.env.control import ActionFilter, ActionMap, reference_rate
@@ -25,10 +25,6 @@ from melacli.env.physics import Physics, quat_to_mat, rot_z, yaw_of
 from melacli.env.randomize import Randomizer
 from melacli.env.tasks import default_env_config_dict, get_task, observed_fields
 from melacli.env.terrain import Terrain, add_boxes
-
-SPIN_MIN_DIST_M = 0.05
-"""Within this distance of the goal (m) the on-the-spot reference does not turn
-(``LocomotionEnv.reference_steer``): the goal's bearing is ill-defined there."""
 
 
 def load_model(path: str | None = None, terrain: TerrainConfig | None = None) -> mujoco.MjModel:
@@ -178,57 +174,46 @@ class LocomotionEnv(gym.Env):
         desired heading; in target following the bearing of the goal, and 0 within
         ``env.goal_reached`` of it (where the desired velocity is the goal's own)."""
         if self.spec_task.uses_goal:
-            p = self.physics.base_pos()
-            dx, dy = float(self.goal[0] - p[0]), float(self.goal[1] - p[1])
-            if dx * dx + dy * dy <= self.cfg.goal_reached**2:
-                return 0.0
-            return math.remainder(self.physics.yaw() - math.atan2(dy, dx), 2 * math.pi)
-        return math.remainder(self.physics.yaw() - self.yaw0, 2 * math.pi)
+            err, d2 = self._goal_bearing_error()
+            return 0.0 if d2 <= self.cfg.goal_reached**2 else err
+        return float(steering.wrap(self.physics.yaw() - self.yaw0))
 
     def reference_turn(self) -> float:
         """The differential-stride turn of the heading-holding reference (``env.gait.
-        heading_gain``): ``-gain * heading_error()``, cut at ``heading_turn_max``; 0 when off
-        (and always in fall recovery, which has no reference gait)."""
+        heading_gain``): :func:`melacli.env.steering.heading_turn` of :meth:`heading_error`;
+        0 when off (and always in fall recovery, which has no reference gait)."""
         if not self._heading_gain:
             return 0.0
-        m = self._heading_turn_max
-        return min(m, max(-m, -self._heading_gain * self.heading_error()))
+        return float(
+            steering.heading_turn(self.heading_error(), self._heading_gain, self._heading_turn_max)
+        )
 
     def reference_steer(self) -> tuple[float, float, float]:
         """(stride, turn, spin) of the reference trot now (``ReferenceGait.joint_reference``'s
-        arguments): with ``env.gait.spin_rate`` in target following, on the spot (stride 0)
-        turning towards the goal while it is within ``env.goal_reached`` (f = clip(-bearing
-        error / spin_deg, -1, 1): turn ``spin_turn * f``, spin ``spin_rate * f``; no turn
-        within ``SPIN_MIN_DIST_M`` of the goal, where its bearing is ill-defined); otherwise a
-        full stride turning by :meth:`reference_turn`."""
+        arguments): with ``env.gait.spin_rate`` in target following, on the spot near the goal
+        (:func:`melacli.env.steering.spin_steer`); otherwise a full stride turning by
+        :meth:`reference_turn`."""
         if self._spin_rate:
             err, d2 = self._goal_bearing_error()
-            if d2 <= self.cfg.goal_reached**2:
-                g = self.cfg.gait
-                f = min(1.0, max(-1.0, -err / math.radians(g.spin_deg)))
-                return 0.0, g.spin_turn * f, self._spin_rate * f
+            g = self.cfg.gait
+            out = steering.spin_steer(err, d2, self.cfg.goal_reached, g, self.reference_turn())
+            return float(out[0]), float(out[1]), float(out[2])
         return 1.0, self.reference_turn(), 0.0
 
     def _goal_bearing_error(self) -> tuple[float, float]:
-        """(the trunk's yaw minus the goal's bearing (rad, wrapped; 0 within
-        ``SPIN_MIN_DIST_M`` of the goal, where the bearing is ill-defined), the squared
-        distance to the goal (m^2))."""
-        p = self.physics.base_pos()
-        dx, dy = float(self.goal[0] - p[0]), float(self.goal[1] - p[1])
-        d2 = dx * dx + dy * dy
-        if d2 <= SPIN_MIN_DIST_M**2:
-            return 0.0, d2
-        return math.remainder(self.physics.yaw() - math.atan2(dy, dx), 2 * math.pi), d2
+        """(the trunk's yaw minus the goal's bearing (rad, wrapped), the squared distance to
+        the goal (m^2)): :func:`melacli.env.steering.bearing_error`."""
+        err, d2 = steering.bearing_error(self.physics.yaw(), self.physics.base_pos()[:2], self.goal)
+        return float(err), float(d2)
 
     def desired_yaw_rate(self) -> float:
         """The yaw-velocity term's target (rad/s, world z): with ``env.yaw_rate_gain`` in
-        target following ``clip(-gain * bearing error, -yaw_rate_max, yaw_rate_max)``, turning
-        towards the goal at any distance (0 within ``SPIN_MIN_DIST_M``); otherwise 0 (the
-        paper: the term penalises any yaw rate)."""
+        target following :func:`melacli.env.steering.yaw_rate_target`, turning towards the
+        goal at any distance; otherwise 0 (the paper: the term penalises any yaw rate)."""
         if not self._yaw_rate_gain:
             return 0.0
-        m = self.cfg.yaw_rate_max
-        return min(m, max(-m, -self._yaw_rate_gain * self._goal_bearing_error()[0]))
+        err, d2 = self._goal_bearing_error()
+        return float(steering.yaw_rate_target(err, d2, self._yaw_rate_gain, self.cfg.yaw_rate_max))
 
     def _velocity_frame_yaw(self, yaw: float) -> float:
         """Yaw (rad) of the frame the base velocity is observed in: the desired velocity's
