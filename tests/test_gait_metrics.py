@@ -14,6 +14,7 @@ from melacli.eval.gait import (
     heading_drift_deg,
     plot_footfall,
     stride_period,
+    swing_apex,
     touchdowns_per_stride,
 )
 
@@ -70,6 +71,24 @@ def test_standing_has_no_defined_correlation_and_full_duty() -> None:
     assert math.isnan(m["diagonal_corr"]) and math.isnan(m["anti_corr"])
     assert m["duty_factor"] == 1.0
     assert m["heading_drift_deg"] == 0.0
+
+
+def test_swing_apex_over_the_lift_off_height() -> None:
+    """Half-sine swings of 6 cm from the floor and, on the front feet, from a 5 cm step: the
+    apex counts from where each foot left the ground; unfinished swings and a foot that never
+    lifts count for nothing."""
+    c = trot(n_periods=4, period_rows=16)
+    h = np.zeros(c.shape)
+    for f in range(4):
+        air = np.flatnonzero(~c[:, f])
+        for run in np.split(air, np.flatnonzero(np.diff(air) > 1) + 1):
+            h[run, f] = 0.06 * np.sin(np.pi * (np.arange(len(run)) + 1) / (len(run) + 1))
+    h[:, :2] += 0.05  # the front feet trot on a 5 cm step
+    apex = 0.06 * np.sin(np.pi * 4 / 9)  # 8-row swings: the sampled peak
+    assert swing_apex(c, h) == pytest.approx(apex)
+    assert gait_metrics(c, np.zeros(len(c)), DT, h)["swing_apex_m"] == pytest.approx(apex)
+    assert "swing_apex_m" not in gait_metrics(c, np.zeros(len(c)), DT)
+    assert math.isnan(swing_apex(np.ones((50, 4), bool), np.zeros((50, 4))))
 
 
 def test_heading_drift_wraps() -> None:

@@ -17,6 +17,11 @@ All inputs are per policy step (25 Hz) rows of an evaluation trace:
 - **touchdowns per stride**: touchdowns of each foot per cadence period (1 in a clean trot),
   averaged over the front (``touchdowns_front``) and the hind feet (``touchdowns_hind``).
 - **duty factor**: the share of rows each foot is in contact, averaged over the feet.
+- **swing apex** (m, ``swing_apex_m``): the median over every swing (a run of rows in the air
+  between two rows in contact) of how high the foot's sole rises above where it left the
+  ground: the clearance a step edge must stay under. Sampled at the policy rate, so a short
+  swing's apex may be missed by a few millimetres. The reference trot lifts by
+  ``env.gait.swing_height`` (0.08 m); a foot that never lifts gives NaN.
 - **heading drift** (deg): the wrapped change of yaw from the first to the last row.
 """
 
@@ -97,6 +102,25 @@ def touchdowns_per_stride(contact: np.ndarray, dt: float, period: float) -> np.n
     return downs / ((len(c) - 1) * dt / period)
 
 
+def swing_apex(contact: np.ndarray, foot_height: np.ndarray) -> float:
+    """Median apex (m) of every swing over its lift-off height; NaN without a swing.
+
+    Args:
+        contact: (T, 4) bool, feet in contact; foot_height: (T, 4) sole heights (m).
+    """
+    c = np.asarray(contact, dtype=bool)
+    h = np.asarray(foot_height, dtype=np.float64)
+    apexes = []
+    for f in range(c.shape[1]):
+        lift = np.flatnonzero(c[:-1, f] & ~c[1:, f])  # last row in contact before a swing
+        land = np.flatnonzero(~c[:-1, f] & c[1:, f]) + 1  # first row in contact after it
+        for a in lift:
+            after = land[land > a]
+            if len(after):
+                apexes.append(h[a + 1 : after[0], f].max() - h[a, f])
+    return float(np.median(apexes)) if apexes else float("nan")
+
+
 def heading_drift_deg(yaw: np.ndarray) -> float:
     """Wrapped yaw change (deg) from the first to the last row."""
     if len(yaw) < 2:
@@ -105,8 +129,11 @@ def heading_drift_deg(yaw: np.ndarray) -> float:
     return math.degrees(math.atan2(math.sin(d), math.cos(d)))
 
 
-def gait_metrics(contact: np.ndarray, yaw: np.ndarray, dt: float) -> dict[str, float]:
-    """Every metric of the module docstring for one episode."""
+def gait_metrics(
+    contact: np.ndarray, yaw: np.ndarray, dt: float, foot_height: np.ndarray | None = None
+) -> dict[str, float]:
+    """Every metric of the module docstring for one episode (the swing apex only with
+    ``foot_height``: traces written before it was recorded have none)."""
     c = np.asarray(contact, dtype=bool)
     diag, anti = contact_correlations(c) if len(c) > 1 else (float("nan"), float("nan"))
     period = cadence(c, dt) if len(c) > 1 else float("nan")
@@ -120,7 +147,7 @@ def gait_metrics(contact: np.ndarray, yaw: np.ndarray, dt: float) -> dict[str, f
         "touchdowns_hind": float(td[2:].mean()),
         "duty_factor": float(c.mean()) if c.size else float("nan"),
         "heading_drift_deg": heading_drift_deg(np.asarray(yaw, dtype=np.float64)),
-    }
+    } | ({} if foot_height is None else {"swing_apex_m": swing_apex(c, foot_height)})
 
 
 def plot_footfall(

@@ -68,6 +68,10 @@ TRACE_FIELDS: dict[str, tuple[str, str]] = {
     "reference": ("(T, 12)", "filtered joint reference of the step, rad"),
     "torque": ("(T, 12)", "actuator torque at the end of the step, Nm"),
     "foot_contact": ("(T, 4)", "feet touching the world, bool, order FL FR HL HR"),
+    "foot_height": (
+        "(T, 4)",
+        "foot sole heights above the floor plane z = 0, m, order FL FR HL HR",
+    ),
     "body_contact": ("(T,)", "a non-foot robot geom touches the world, bool"),
     "trunk_contact": ("(T,)", "the trunk geom touches the world, bool"),
     "reward": ("(T,)", "task reward of the step, in [0, 1]"),

@@ -85,6 +85,7 @@ class _Recorder:
         r["reference"].append(np.asarray(info.get("reference", np.full(12, np.nan))))
         r["torque"].append(p.joint_torque())
         r["foot_contact"].append(np.asarray(info.get("foot_contacts", np.zeros(4, bool))))
+        r["foot_height"].append(p.foot_height())
         r["body_contact"].append(bool(info.get("body_contact", False)))
         r["trunk_contact"].append(self.trunk_touches_world(env))
         r["reward"].append(float(reward))
@@ -97,7 +98,7 @@ class _Recorder:
     def arrays(self) -> dict[str, np.ndarray]:
         shapes = {"base_pos": 3, "base_quat": 4, "base_lin_vel": 3, "base_ang_vel": 3, "rpy": 3}
         shapes |= {"joint_pos": 12, "joint_vel": 12, "action": 12, "reference": 12}
-        shapes |= {"torque": 12, "foot_contact": 4, "goal": 2}
+        shapes |= {"torque": 12, "foot_contact": 4, "foot_height": 4, "goal": 2}
         out: dict[str, np.ndarray] = {}
         for k, v in self.rows.items():
             if k == "gate" and not v:

@@ -34,10 +34,11 @@ class LocomotionScenario(Scenario):
 
     def extra_metrics(self, tr: em.Trace, p: ScenarioParams) -> dict[str, float]:
         """The gait figures of :mod:`melacli.eval.gait` (contact-phase correlations, stride
-        period, cadence, touchdowns per stride, duty factor) from the first second on, and the
-        heading drift over the episode (signed, and its size)."""
+        period, cadence, touchdowns per stride, duty factor, swing apex) from the first second
+        on, and the heading drift over the episode (signed, and its size)."""
         rows = tr["time"] >= GAIT_SKIP_S
-        out = gait_metrics(tr["foot_contact"][rows], tr["rpy"][rows, 2], tr.dt)
+        feet = tr["foot_height"][rows] if "foot_height" in tr.data else None
+        out = gait_metrics(tr["foot_contact"][rows], tr["rpy"][rows, 2], tr.dt, feet)
         out["heading_drift_deg"] = heading_drift_deg(tr["rpy"][:, 2])
         out["heading_drift_abs_deg"] = abs(out["heading_drift_deg"])
         return out
