@@ -147,11 +147,11 @@ def test_ground_heights_by_hand_and_against_mujoco_rays() -> None:
         [np.eye(3), [[math.cos(th), 0, math.sin(th)], [0, 1, 0], [-math.sin(th), 0, math.cos(th)]]]
     )
     centre = np.array([[1.0, 0.0, 0.05], [-1.0, 0.0, 0.0]])
-    xy = np.array([[1.0, 0.1], [2.0, 0.0], [-0.9, 0.0], [-1.0, 2.0]])
+    xy = np.array([[1.0, 0.1], [2.0, 0.0], [-0.9, 0.0], [-1.0, 2.0], [0.5, 0.0], [1.0, -0.5]])
     g = ground_heights(centre[None], rot[None], half, xy[None])[0]
     # pitched about y by th: the top face is sin(th) dx + cos(th) dz = h
     slope = (0.1 - math.sin(th) * 0.1) / math.cos(th)
-    np.testing.assert_allclose(g, [0.15, 0.0, slope, 0.0], atol=1e-12)
+    np.testing.assert_allclose(g, [0.15, 0.0, slope, 0.0, 0.0, 0.0], atol=1e-12)
     env = _env(clear_m=0.0)
     env.reset(seed=3)
     d, m, t = env.physics.data, env.model, env.terrain

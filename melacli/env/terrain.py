@@ -80,8 +80,9 @@ def ground_heights(
     d = d - centre[:, None]  # (E, m, n, 3): the point at z = 0 from each box centre, world
     o = (d[..., None, :] @ rot[:, None])[..., 0, :]  # (E, m, n, 3) in each box's frame
     u = rot[:, None, :, 2, :]  # (E, 1, n, 3): the world z axis in each box's frame
-    # a face parallel to the line: a tiny slope instead, so a point outside that slab gets a
-    # far negative interval, which the floor (0) then wins over
+    # a face parallel to the line: a tiny slope instead, so a point inside that slab gets an
+    # unbounded interval and one outside an interval far from 0 (either way) that the other
+    # axes' finite intervals never meet
     u = np.where(np.abs(u) < 1e-9, 1e-9, u)
     t1 = (-half - o) / u
     t2 = (half - o) / u
