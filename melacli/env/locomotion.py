@@ -426,8 +426,8 @@ class LocomotionEnv(gym.Env):
         base_height = float(base[2])
         if self._ground_heights:
             assert self.terrain is not None
-            xy = np.vstack([base[None, :2], p.foot_pos()[:, :2]])
-            ground = self.terrain.ground(p.data, xy if clearance else xy[:1])
+            xy = np.vstack([base[None, :2], p.foot_pos()[:, :2]]) if clearance else base[None, :2]
+            ground = self.terrain.ground(p.data, xy)
             base_height -= float(ground[0])
             if clearance:
                 foot_height = foot_height - ground[1:]
