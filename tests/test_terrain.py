@@ -66,6 +66,36 @@ def test_boxes_lie_in_their_ranges_and_clear_of_the_start() -> None:
         assert lowest_point(env.physics) == pytest.approx(0.002, abs=1e-6)
 
 
+def test_ramps_rise_from_their_edge_at_their_slope() -> None:
+    """Every box a ramp: pitched along its length within ramp_deg and not rolled, the top
+    face's low edge ramp_edge_m above the floor, its high edge length * sin(angle) higher."""
+    env = _env(ramp_share=1.0, ramp_deg=[8.0, 12.0], ramp_edge_m=[0.01, 0.05])
+    half = env.model.geom_size[env.terrain.ids]
+    for seed in range(3):
+        env.reset(seed=seed)
+        d = env.physics.data
+        for g, h in zip(env.terrain.ids, half, strict=True):
+            r = d.geom_xmat[g].reshape(3, 3)
+            x_axis, y_axis, z_axis = r[:, 0], r[:, 1], r[:, 2]
+            assert abs(y_axis[2]) < 1e-9  # no roll: level across the ramp
+            angle = math.degrees(math.asin(abs(x_axis[2])))
+            assert 8.0 - 1e-6 <= angle <= 12.0 + 1e-6
+            top = d.geom_xpos[g] + h[2] * z_axis  # centre of the top face
+            ends = [top + s * h[0] * x_axis for s in (-1.0, 1.0)]
+            low, high = sorted(e[2] for e in ends)
+            assert 0.01 - 1e-9 <= low <= 0.05 + 1e-9
+            assert high - low == pytest.approx(2 * h[0] * math.sin(math.radians(angle)))
+
+
+def test_no_ramps_keep_the_ground_of_a_seed() -> None:
+    """ramp_share 0 (the default) draws nothing more, so a seed's ground is the one it gave
+    before ramps existed (first boxes of seed 5 as written at 52f93d7)."""
+    env = _env(ramp_deg=[1.0, 2.0])
+    env.reset(seed=5)
+    first = [[-1.680398217, -1.784924209, -0.053622019], [-1.512671945, -1.872328389, -0.056202043]]
+    np.testing.assert_allclose(env.physics.data.mocap_pos[:2], first, atol=1e-8)
+
+
 def test_same_seed_same_ground_other_seed_other_ground() -> None:
     a, b = _env(), _env()
     a.reset(seed=3)
@@ -195,7 +225,13 @@ def test_terrain_on_a_model_without_boxes_is_a_clear_error() -> None:
 
 @pytest.mark.parametrize(
     ("terrain", "field"),
-    [({"top_m": [0.2, 0.1]}, "top_m"), ({"sizes_m": [[0.4, 0.4, 0.0]]}, "sizes_m")],
+    [
+        ({"top_m": [0.2, 0.1]}, "top_m"),
+        ({"sizes_m": [[0.4, 0.4, 0.0]]}, "sizes_m"),
+        ({"ramp_deg": [5.0, 50.0]}, "ramp_deg"),
+        ({"ramp_edge_m": [0.1, 0.0]}, "ramp_edge_m"),
+        ({"ramp_share": 1.5}, "ramp_share"),
+    ],
 )
 def test_bad_ranges_name_the_field(terrain: dict, field: str) -> None:
     with pytest.raises(ValidationError, match=field):

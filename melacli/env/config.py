@@ -214,6 +214,19 @@ class TerrainConfig(StrictModel):
     )
     top_m: Range = Field((0.02, 0.12), description="height of a box's highest point (m)")
     max_tilt_deg: float = Field(15.0, ge=0, le=45, description="max roll and pitch of a box (deg)")
+    ramp_share: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="share of the placed boxes laid as ramps instead: pitched along their "
+        "length (x) by ramp_deg with no roll, the low edge of the top face ramp_edge_m above "
+        "the floor, so the highest point is edge + length * sin(angle) (top_m and "
+        "max_tilt_deg do not apply to them); the seesaw's plank: 10 deg, a 4.9 cm edge",
+    )
+    ramp_deg: Range = Field((5.0, 12.0), description="ramp inclination range (deg)")
+    ramp_edge_m: Range = Field(
+        (0.0, 0.05), description="height of a ramp's low edge above the floor (m)"
+    )
     heights: Literal["ground", "floor"] = Field(
         "ground",
         description="the rewards' trunk and foot heights measured from the ground under each "
@@ -225,6 +238,16 @@ class TerrainConfig(StrictModel):
     @classmethod
     def _top(cls, v: Range) -> Range:
         return _check_range(v, 0.0, 1.0, "top_m")
+
+    @field_validator("ramp_deg")
+    @classmethod
+    def _ramp_deg(cls, v: Range) -> Range:
+        return _check_range(v, 0.0, 45.0, "ramp_deg")
+
+    @field_validator("ramp_edge_m")
+    @classmethod
+    def _ramp_edge(cls, v: Range) -> Range:
+        return _check_range(v, 0.0, 0.5, "ramp_edge_m")
 
     @field_validator("sizes_m")
     @classmethod

@@ -6,7 +6,10 @@ own mocap body named ``terrain0`` ..., their sizes cycled from ``sizes_m``. Each
 ground), with probability ``share`` every box is moved to a random place within ``field_m`` of
 the start, turned to a random heading, tilted by up to ``max_tilt_deg`` in roll and pitch and
 sunk so that its highest point is ``top_m`` above the floor: low steps, slabs and ramps poking
-out of the floor, like the paper's inclined slabs and seesaw (fig. S14). Otherwise the boxes
+out of the floor, like the paper's inclined slabs and seesaw (fig. S14). A share ``ramp_share``
+of the boxes (0 by default) is laid as a ramp instead, like the seesaw's plank: pitched along
+its length by ``ramp_deg``, with the low edge of its top face ``ramp_edge_m`` above the floor,
+so a 3 m box at 10 deg climbs 0.52 m. In the other episodes (1 - ``share``) the boxes
 are parked under the floor and the episode is on flat ground. No part of a box lies within
 ``clear_m`` of the start (its centre is pushed out to ``clear_m`` plus its half-diagonal), so
 the robot never starts on or in one.
@@ -140,6 +143,13 @@ class Terrain:
         lim = math.radians(c.max_tilt_deg)
         roll, pitch = rng.uniform(-lim, lim, n), rng.uniform(-lim, lim, n)
         top = rng.uniform(*c.top_m, n)
+        if c.ramp_share > 0:  # drawn only then, so grounds without ramps keep their seeds
+            ramp = rng.random(n) < c.ramp_share
+            slope = np.radians(rng.uniform(*c.ramp_deg, n)) * rng.choice([-1.0, 1.0], n)
+            edge = rng.uniform(*c.ramp_edge_m, n)
+            roll[ramp], pitch[ramp] = 0.0, slope[ramp]
+            # the top face's low edge at `edge`: its highest point is 2 * half-length * sin higher
+            top[ramp] = edge[ramp] + 2.0 * self.half[ramp, 0] * np.abs(np.sin(slope[ramp]))
         mat = np.empty(9)
         for i in range(n):
             q = rpy_to_quat(roll[i], pitch[i], yaw[i])
