@@ -220,6 +220,8 @@ def describe_interface(
             "expert_input": list(spec.get("expert_index", range(layout.EXPERT_DIM))),
             "gate_input": list(spec.get("gate_index", layout.GATE_INDEX.tolist())),
             "lin_vel_frame": env_cfg.get("lin_vel_frame", "heading"),
+            # a goal farther than this is observed this far in its direction (m; 0: as it is)
+            "goal_obs_max_m": float(env_cfg.get("goal_obs_max_m", 0.0)),
             # trotting's goal ahead along the desired heading (m; env.trot_goal_m), 0: none
             "trot_goal_m": (
                 float(env_cfg.get("trot_goal_m", 0.0)) if env_cfg.get("task") == "trotting" else 0.0
@@ -283,6 +285,16 @@ def policy_lin_vel_frame(blob: dict[str, Any]) -> str:
         return str(obs["lin_vel_frame"])
     env = (blob.get("config") or {}).get("env") or {}
     return str(env.get("lin_vel_frame", "heading"))
+
+
+def policy_goal_obs_max(blob: dict[str, Any]) -> float:
+    """How far away a policy is shown its goal at most (m; ``env.goal_obs_max_m``): its meta's
+    observation record, else its config; 0 (the goal as it is) for files from before the key."""
+    obs = (blob.get("meta") or {}).get("observation") or {}
+    if "goal_obs_max_m" in obs:
+        return float(obs["goal_obs_max_m"])
+    env = (blob.get("config") or {}).get("env") or {}
+    return float(env.get("goal_obs_max_m", 0.0))
 
 
 def policy_trot_goal(blob: dict[str, Any]) -> float:

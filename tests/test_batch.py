@@ -101,10 +101,27 @@ CONFIGS = [
     # the training terrain: boxes placed at random each episode, feet and shins on their edges
     (
         "target-following",
-        {**SHORT, "terrain": {"enabled": True, "field_m": 1.5, "clear_m": 0.3, "share": 0.8}},
+        {
+            **SHORT,
+            "terrain": {
+                "enabled": True,
+                "field_m": 1.5,
+                "clear_m": 0.3,
+                "share": 0.8,
+                "ramp_share": 0.3,
+            },
+        },
     ),
-    # target following's reference turning towards its (moving) goal
-    ("target-following", {**SHORT, "goal_motion": [0.2, 0.6], "gait": {"heading_gain": 2.0}}),
+    # target following's reference turning towards its (moving) goal, observed at most 1 m away
+    (
+        "target-following",
+        {
+            **SHORT,
+            "goal_motion": [0.2, 0.6],
+            "gait": {"heading_gain": 2.0},
+            "goal_obs_max_m": 1.0,
+        },
+    ),
     # the yaw-velocity term tracking a yaw rate towards near goals, the reference on the spot
     (
         "target-following",

@@ -154,6 +154,27 @@ def test_phase_and_goal_fields(make_env) -> None:
     )
 
 
+def test_far_goal_observed_at_most_goal_obs_max_away(make_env) -> None:
+    """``env.goal_obs_max_m``: a goal 5 m off (3, 4) is observed 1.5 m off in its direction;
+    the goal itself, the desired velocity and the goal reward do not change."""
+    env = make_env("target-following", init_joint_noise=0.0, goal_obs_max_m=1.5)
+    raw = make_env("target-following", init_joint_noise=0.0)
+    opts = {"pose": "stand", "yaw": 0.0, "goal": (3.0, 4.0)}
+    obs, _ = env.reset(seed=0, options=opts)
+    obs_raw, _ = raw.reset(seed=0, options=opts)
+    base = env.physics.base_pos()[:2]
+    d = np.array([3.0, 4.0]) - base
+    np.testing.assert_allclose(obs[layout.FIELDS["goal"]], 1.5 * d / np.linalg.norm(d), atol=1e-5)
+    np.testing.assert_allclose(obs_raw[layout.FIELDS["goal"]], d, atol=1e-5)
+    np.testing.assert_allclose(env.desired_velocity(), raw.desired_velocity())
+    r, r_raw = env.step(np.zeros(12))[1], raw.step(np.zeros(12))[1]
+    assert r == pytest.approx(r_raw)
+    env.reset(seed=0, options={**opts, "goal": (0.6, 0.8)})  # 1 m off: as it is
+    obs = env.step(np.zeros(12))[0]
+    near = np.array([0.6, 0.8]) - env.physics.base_pos()[:2]
+    np.testing.assert_allclose(obs[layout.FIELDS["goal"]], near, atol=1e-5)
+
+
 # --- rewards in the env ----------------------------------------------------------------------
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_reward_in_unit_interval_and_terms_logged(make_env, task: str) -> None:

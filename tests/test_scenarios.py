@@ -308,6 +308,28 @@ def test_steering_command_success_needs_a_turn_each_way() -> None:
     assert not s.success(trace(1.0), p)
 
 
+def test_goal_reaching_puts_episode_k_at_its_bearing_and_times_the_reach() -> None:
+    """``goal-reaching``: episode k's goal 4 m off at k x 45 deg (episode 8 is episode 0's
+    again); a trunk walking straight to it at 0.5 m/s first comes within 0.5 m at 7.0 s."""
+    from melacli.eval import metrics as em
+
+    s, p, env, _ = make("goal-reaching", [])
+    np.testing.assert_allclose(env.goal, [4.0, 0.0])
+    np.testing.assert_allclose(s.reset_options(p, 3)["goal"], [-2 * 2**0.5, 2 * 2**0.5])
+    np.testing.assert_allclose(s.reset_options(p, 8)["goal"], [4.0, 0.0], atol=1e-12)
+    t = np.round(np.arange(1, 626) * 0.04, 10)
+    pos = np.zeros((len(t), 3))
+    pos[:, 0], pos[:, 2] = np.minimum(0.5 * t, 3.8), 0.48
+    data = {"time": t, "base_pos": pos, "goal": np.tile([4.0, 0.0], (len(t), 1))}
+    data |= {"tilt": np.zeros(len(t)), "height": pos[:, 2], "trunk_contact": np.zeros(len(t))}
+    tr = em.Trace(data=data)
+    f = s.extra_metrics(tr, p)
+    assert f["reach_time_s"] == pytest.approx(7.0) and f["final_distance_m"] == pytest.approx(0.2)
+    assert s.success(tr, p)
+    pos[:, 0] = np.minimum(0.5 * t, 3.0)  # stops 1 m short
+    assert not s.success(em.Trace(data=data), p)
+
+
 def test_fall_poses_cycle_through_the_nine_poses() -> None:
     s = get_scenario("fall-poses")
     poses = [s.reset_options(s.params(), i)["pose"] for i in range(9)]

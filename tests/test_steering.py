@@ -56,3 +56,12 @@ def test_floats_and_arrays_give_the_same_numbers() -> None:
         one = S.spin_steer(e, q, 0.5, g, S.heading_turn(e, 2.0, 1.0))
         assert [float(x) for x in one] == [float(x[i]) for x in steer]
         assert float(S.yaw_rate_target(e, q, 2.0, 1.5)) == rate[i]
+
+
+def test_cap_goal_keeps_the_direction_and_shortens_only_far_goals() -> None:
+    assert S.cap_goal(3.0, 4.0, 2.5) == (pytest.approx(1.5), pytest.approx(2.0))
+    assert S.cap_goal(0.3, -0.4, 2.5) == (pytest.approx(0.3), pytest.approx(-0.4))
+    assert S.cap_goal(3.0, 4.0, 0.0) == (3.0, 4.0)  # 0: as it is
+    gx, gy = S.cap_goal(np.array([3.0, 0.0, 0.0]), np.array([4.0, 0.5, 0.0]), 2.5)
+    np.testing.assert_allclose(gx, [1.5, 0.0, 0.0])
+    np.testing.assert_allclose(gy, [2.0, 0.5, 0.0])  # a goal on the base stays there

@@ -446,6 +446,21 @@ def test_cotrain_actor_with_experts_that_see_the_goal_and_a_gate_that_sees_the_j
         tiny_cfg("cotrain", "sac.gate_obs=height")
 
 
+def test_policy_files_record_how_far_they_see_their_goal() -> None:
+    """``env.goal_obs_max_m`` goes into a policy's observation record; a file's record wins
+    over its config, and a file from before the key sees its goal as it is (0)."""
+    from melacli.checkpoint import policy_goal_obs_max
+
+    cfg = tiny_cfg("cotrain", "env.goal_obs_max_m=1.5")
+    expert = build_actor("expert", expert_hidden=(8, 8), seed=0)
+    meta = make_meta("cotrain", "target-following", cfg.model_dump(mode="json"), expert.spec)
+    assert meta["observation"]["goal_obs_max_m"] == 1.5
+    assert policy_goal_obs_max({"meta": meta}) == 1.5
+    assert policy_goal_obs_max({"meta": {}, "config": {"env": {"goal_obs_max_m": 2.0}}}) == 2.0
+    assert policy_goal_obs_max({"meta": {"observation": {"goal_obs_max_m": 1.0}}}) == 1.0
+    assert policy_goal_obs_max({"meta": {}, "config": {}}) == 0.0
+
+
 def test_cotrain_actor_holds_a_heading_holding_trotting_experts_goal_ahead(
     experts: tuple[Path, Path], tmp_path: Path
 ) -> None:

@@ -458,6 +458,7 @@ class BatchStepper:
         cv, sv = (c, s) if vel_yaw is yaw else (np.cos(vel_yaw), np.sin(vel_yaw))
         vx, vy, vz = lin_world[:, 0], lin_world[:, 1], lin_world[:, 2]
         gx, gy = self._goal[:, 0] - base_xy[:, 0], self._goal[:, 1] - base_xy[:, 1]
+        gx, gy = steering.cap_goal(gx, gy, self.envs[0].goal_obs_max_m)
         ang = (2 * math.pi) * phase
         lv, ph, gl = F["lin_vel"].start, F["phase"].start, F["goal"].start
         obs[:, F["joint_pos"]] = joint_pos

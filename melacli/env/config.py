@@ -281,6 +281,14 @@ class EnvConfig(StrictModel):
         "asks); 0: none (the paper)",
     )
     goal_near_m: Range = Field((0.15, 0.3), description="distance range of those near goals (m)")
+    goal_obs_max_m: float = Field(
+        0.0,
+        ge=0.0,
+        le=50.0,
+        description="observe a goal farther than this (m) as one this far in its direction "
+        "(a carrot: the desired velocity is the same at any distance beyond goal_reached); "
+        "0: the goal as it is (the paper)",
+    )
     trot_heading: TrotHeading = Field(
         "initial",
         description="trotting's desired world velocity points along the heading at reset "

@@ -136,6 +136,7 @@ class LocomotionEnv(gym.Env):
         self.yaw0 = 0.0
         self._trot_initial_heading = self.cfg.trot_heading == "initial"
         self.set_lin_vel_frame(self.cfg.lin_vel_frame)
+        self.set_goal_obs_max(self.cfg.goal_obs_max_m)
         self.goal = np.zeros(2)
         self.goal_vel = np.zeros(2)
         """(2,) the goal's world velocity this episode (m/s; ``env.goal_motion``, else 0)."""
@@ -155,6 +156,11 @@ class LocomotionEnv(gym.Env):
         frame a policy was trained with)."""
         self.lin_vel_frame = frame
         self._command_frame = frame == "command"
+
+    def set_goal_obs_max(self, distance_m: float) -> None:
+        """Observe a goal farther than ``distance_m`` as one that far in its direction from now
+        on (``env.goal_obs_max_m``; e.g. what a policy is deployed with); 0: as it is."""
+        self.goal_obs_max_m = float(distance_m)
 
     def set_trot_goal(self, distance_m: float) -> None:
         """Trotting only: place the goal ``distance_m`` ahead along the desired heading from
@@ -375,6 +381,7 @@ class LocomotionEnv(gym.Env):
         vx, vy, vz = d.qvel[b : b + 3].tolist()
         bx, by = d.qpos[a : a + 2].tolist()
         gx, gy = self.goal[0] - bx, self.goal[1] - by
+        gx, gy = steering.cap_goal(gx, gy, self.goal_obs_max_m)
         ang = 2 * math.pi * self.phase
         lv, ph, gl = F["lin_vel"].start, F["phase"].start, F["goal"].start
         obs[lv], obs[lv + 1], obs[lv + 2] = cv * vx + sv * vy, -sv * vx + cv * vy, vz

@@ -8,7 +8,8 @@ compute the same numbers with the same code:
 - :func:`heading_turn`: the heading-holding reference trot's differential-stride turn
   (``env.gait.heading_gain``, ``heading_turn_max``);
 - :func:`spin_steer`: the on-the-spot reference near the goal (``env.gait.spin_rate``);
-- :func:`yaw_rate_target`: the yaw-velocity term's target (``env.yaw_rate_gain``).
+- :func:`yaw_rate_target`: the yaw-velocity term's target (``env.yaw_rate_gain``);
+- :func:`cap_goal`: the observed goal, no farther than ``env.goal_obs_max_m``.
 
 Angles in rad (yaw about world z, counter-clockwise positive), distances in m.
 """
@@ -31,6 +32,15 @@ A = TypeVar("A", float, np.ndarray)
 def wrap(angle: A) -> A:
     """``angle`` (rad) wrapped to [-pi, pi]."""
     return angle - (2 * math.pi) * np.round(angle / (2 * math.pi))
+
+
+def cap_goal(gx: A, gy: A, max_m: float) -> tuple[A, A]:
+    """The goal's offset (``gx``, ``gy``; m, any frame) scaled to at most ``max_m`` long, its
+    direction kept (``env.goal_obs_max_m``); unchanged for ``max_m`` 0 or a nearer goal."""
+    if max_m <= 0:
+        return gx, gy
+    scale = max_m / np.maximum(np.hypot(gx, gy), max_m)
+    return gx * scale, gy * scale
 
 
 def bearing_error(yaw: A, base_xy: np.ndarray, goal: np.ndarray) -> tuple[A, A]:

@@ -35,6 +35,7 @@ class TorchPolicy:
         from melacli.checkpoint import (
             load_policy,
             policy_action_map,
+            policy_goal_obs_max,
             policy_lin_vel_frame,
             policy_trot_goal,
         )
@@ -50,6 +51,7 @@ class TorchPolicy:
         self.name = str(path)
         self.action_map = policy_action_map(blob)  # what its actions mean (the env adopts it)
         self.lin_vel_frame = policy_lin_vel_frame(blob)  # what it observed (the env adopts it)
+        self.goal_obs_max_m = policy_goal_obs_max(blob)  # how far it sees its goal (adopted)
 
     def reset(self, env: Any) -> None:
         pass
@@ -84,7 +86,12 @@ class ExportedPolicy:
 
         self.fn, meta = export.load_exported(path)
         self.task = str((meta or {}).get("task", "target-following"))
-        from melacli.checkpoint import policy_action_map, policy_lin_vel_frame, policy_trot_goal
+        from melacli.checkpoint import (
+            policy_action_map,
+            policy_goal_obs_max,
+            policy_lin_vel_frame,
+            policy_trot_goal,
+        )
 
         self.trot_goal_m = policy_trot_goal({"meta": meta or {}})
         self.mask = layout.mask_for(observed_fields(self.task, self.trot_goal_m))
@@ -93,6 +100,7 @@ class ExportedPolicy:
         self.name = str(path)
         self.action_map = policy_action_map({"meta": meta or {}})
         self.lin_vel_frame = policy_lin_vel_frame({"meta": meta or {}})
+        self.goal_obs_max_m = policy_goal_obs_max({"meta": meta or {}})
 
     def reset(self, env: Any) -> None:
         pass

@@ -140,6 +140,8 @@ def run_episode(
             env.set_action_map(policy.action_map)  # the policy's actions mean what they did
         if getattr(policy, "lin_vel_frame", None) is not None:
             env.set_lin_vel_frame(policy.lin_vel_frame)  # ... and it sees what it saw
+        if getattr(policy, "goal_obs_max_m", None) is not None:
+            env.set_goal_obs_max(policy.goal_obs_max_m)  # ... as near as it sees its goal
         if getattr(policy, "trot_goal_m", 0.0):
             env.set_trot_goal(policy.trot_goal_m)  # ... its goal ahead too (trotting)
         obs, _ = env.reset(seed=env_seed, options=scenario.reset_options(params, episode))

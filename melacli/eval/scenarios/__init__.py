@@ -22,6 +22,7 @@ from melacli.errors import MelaError
 from melacli.eval.scenarios.base import TRUNK_GEOM, Scenario, ScenarioParams
 from melacli.eval.scenarios.fall_poses import FallPoses
 from melacli.eval.scenarios.locomotion import (
+    GoalReaching,
     LocomotionScenario,
     SteeringCommand,
     SteeringOnSpot,
@@ -53,6 +54,7 @@ def _registry() -> dict[str, Scenario]:
         ),
         TargetFollowing("target-following", "note S3: straight target, then sinusoidal (40 s)"),
         VariableSpeed("variable-speed", "target speed changes every 5 s (fig. S5)"),
+        GoalReaching("goal-reaching", "walk to a fixed goal 4 m away at any bearing (fig. S27)"),
         Gravel("gravel", "free cubes of 0.02, 0.035, 0.05 m (fig. S14A)"),
         InclinedSlabs("inclined-slabs", "0.4 x 0.4 x 0.2 m slabs, random orientations (S14B)"),
         Seesaw("seesaw", "seesaw tipping up to 10 deg (fig. S14C)"),

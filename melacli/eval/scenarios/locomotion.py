@@ -4,6 +4,7 @@ target following and variable speed (fig. S4A, S5, note S3)."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -286,6 +287,51 @@ class TargetFollowing(Scenario):
         assert isinstance(p, TargetParams)
         e = self.extra_metrics(tr, p)["settled_distance_error_m"]
         return bool(np.isfinite(e) and e <= p.max_error_m and em.ends_upright(tr))
+
+
+class GoalParams(ScenarioParams):
+    episode_s: float = Field(25.0, gt=0, le=120, description="episode length (s)")
+    pose: str = Field("stand", description="initial pose: gait or a fall pose of fig. S26")
+    distance_m: float = Field(4.0, gt=0, le=20, description="goal distance from the start (m)")
+    bearings: int = Field(
+        8, ge=1, le=360, description="episode k's goal lies at bearing k x 360 / bearings deg"
+    )
+    reach_m: float = Field(0.5, gt=0, le=5, description="success: ends this close to the goal (m)")
+
+
+class GoalReaching(Scenario):
+    """A fixed goal ``distance_m`` (4 m) from the start, episode k's at bearing
+    k x 360 / ``bearings`` deg from the heading (ahead, ahead-left, ..., behind), as the
+    training goals of fig. S27 lie within 6 m at any bearing. ``reach_time_s`` is the first
+    time the trunk comes within ``reach_m`` of it."""
+
+    Params = GoalParams
+    task = "target-following"
+    tracks_target = True
+
+    def goal_of(self, p: GoalParams, episode: int) -> np.ndarray:
+        """(2,) episode ``episode``'s goal in the world (m); the robot starts at the origin."""
+        a = 2 * math.pi * (episode % p.bearings) / p.bearings
+        return p.distance_m * np.array([math.cos(a), math.sin(a)])
+
+    def reset_options(self, p: ScenarioParams, episode: int) -> dict[str, Any]:
+        assert isinstance(p, GoalParams)
+        return {"pose": p.pose, "yaw": 0.0, "goal": self.goal_of(p, episode)}
+
+    def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
+        assert isinstance(p, GoalParams)
+        err = em.distance_error(tr)
+        near = np.flatnonzero(err <= p.reach_m)
+        return {
+            "final_distance_m": float(err[-1]) if len(err) else float("nan"),
+            "reach_time_s": float(tr["time"][near[0]]) if len(near) else float("nan"),
+        }
+
+    def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
+        """The trunk ends within reach_m (0.5 m) of the goal and upright (last second)."""
+        assert isinstance(p, GoalParams)
+        err = em.distance_error(tr)
+        return bool(len(err) and err[-1] <= p.reach_m and em.ends_upright(tr))
 
 
 class VariableSpeedParams(ScenarioParams):
