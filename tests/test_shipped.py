@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from melacli import policies
 from melacli.checkpoint import load_policy
@@ -70,6 +71,28 @@ def test_a_tampered_shipped_file_is_refused(tmp_path: Path, monkeypatch) -> None
     monkeypatch.setattr(policies, "POLICY_DIR", tmp_path)
     with pytest.raises(MelaError, match="does not match its record"):
         policies.shipped_path("trotting")
+
+
+def test_amend_sets_the_goal_cap_and_keeps_the_training_record(tmp_path: Path, monkeypatch) -> None:
+    """``ship amend``: the file's observation record gets ``goal_obs_max_m`` (the evaluation
+    adopts it), the record its new sha256 and a deployment entry; the weights, the training
+    command and commit stay."""
+    from melacli.policies import ship
+
+    for f in ("trotting.pt", "trotting.json"):
+        shutil.copy(policies.POLICY_DIR / f, tmp_path / f)
+    monkeypatch.setattr(policies, "POLICY_DIR", tmp_path)
+    monkeypatch.setattr(ship, "POLICY_DIR", tmp_path)
+    before = policies.record("trotting")
+    old_state = load_policy(tmp_path / "trotting.pt")[1]["state_dict"]
+    ship.amend("trotting", 1.5, "abc1234", "far goals")
+    rec = policies.record("trotting")
+    assert rec["sha256"] == policies.file_sha256(policies.shipped_path("trotting"))
+    assert (rec["command"], rec["commit"]) == (before["command"], before["commit"])
+    assert rec["deployment"][-1]["observation"] == {"goal_obs_max_m": 1.5}
+    assert load_any_policy(tmp_path / "trotting.pt").goal_obs_max_m == 1.5
+    new_state = load_policy(tmp_path / "trotting.pt")[1]["state_dict"]
+    assert all(torch.equal(old_state[k], new_state[k]) for k in old_state)
 
 
 def test_unknown_shipped_name_lists_the_choices() -> None:

@@ -7,6 +7,14 @@ atomically.
 
     python -m melacli.policies.ship runs/trot trotting \\
         --command "mela pretrain trotting --preset quick --out runs/trot" --commit abc1234
+
+``amend`` changes how a shipped policy is deployed without retraining it: it sets an entry of
+the file's observation record (today ``goal_obs_max_m``, ``env.goal_obs_max_m``, which the
+evaluation's env adopts) and appends to the record what was set, when, at which commit, why,
+and the figures measured with it; the training command and commit stay as they were.
+
+    python -m melacli.policies.ship amend mela --goal-obs-max 1.5 --commit abc1234 \\
+        --note "far goals stalled it" --eval evals/goal-reaching/summary.json
 """
 
 from __future__ import annotations
@@ -71,7 +79,52 @@ def ship(run: Path, name: str, command: str, commit: str, evals: list[Path] | No
     return dest
 
 
+def amend(
+    name: str, goal_obs_max_m: float, commit: str, note: str, evals: list[Path] | None = None
+) -> Path:
+    """Set ``goal_obs_max_m`` in the shipped ``name``'s observation record (file and record
+    rewritten atomically); returns the ``.pt`` path."""
+    from melacli.checkpoint import _torch_load, atomic_torch_save
+    from melacli.policies import record, shipped_path
+
+    if goal_obs_max_m < 0:
+        raise SystemExit(f"--goal-obs-max: {goal_obs_max_m} must be >= 0 (m; 0: the raw goal)")
+    path = shipped_path(name)
+    blob = _torch_load(path)
+    blob.setdefault("meta", {}).setdefault("observation", {})["goal_obs_max_m"] = goal_obs_max_m
+    atomic_torch_save(path, blob)
+    rec = record(name)
+    rec["sha256"], rec["bytes"] = file_sha256(path), path.stat().st_size
+    rec.setdefault("deployment", []).append(
+        {
+            "observation": {"goal_obs_max_m": goal_obs_max_m},
+            "set": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "commit": commit,
+            "note": note,
+            "evaluations": [_eval_figures(e) for e in (evals or [])],
+        }
+    )
+    atomic_write_json(POLICY_DIR / f"{name}.json", rec)
+    return path
+
+
+def _amend_main(argv: list[str]) -> None:
+    ap = argparse.ArgumentParser(prog="python -m melacli.policies.ship amend")
+    ap.add_argument("name", choices=NAMES)
+    ap.add_argument("--goal-obs-max", type=float, required=True, help="env.goal_obs_max_m (m)")
+    ap.add_argument("--commit", required=True, help="git commit of the code that measured it")
+    ap.add_argument("--note", required=True, help="why")
+    ap.add_argument("--eval", type=Path, action="append", default=[], help="summary.json")
+    a = ap.parse_args(argv)
+    print(amend(a.name, a.goal_obs_max, a.commit, a.note, a.eval))
+
+
 def main() -> None:
+    import sys
+
+    if sys.argv[1:2] == ["amend"]:
+        _amend_main(sys.argv[2:])
+        return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path, help="run folder (or its policy.pt)")
     ap.add_argument("name", choices=NAMES)
