@@ -117,13 +117,14 @@ def test_shipped_gated_policy_matches_its_record_and_describes_itself(name: str)
 
 @pytest.mark.parametrize("name", STAGE2)
 def test_shipped_gated_policy_gets_up_and_trots(name: str) -> None:
-    """From the prone pose with a goal 3 m ahead, one network stands up and trots off. The
-    shipped MELA policy (co-gt) approaches so far a goal slowly: 0.81 m in these 8 s (seed 4:
-    1.50 m), the MoE 1.79 m; it follows note S3's near, moving target at 0.33 m/s (CHANGELOG,
-    Known issues)."""
+    """From the prone pose with a goal 3 m ahead, one network stands up and trots towards it,
+    seeing the goal at most ``goal_obs_max_m`` (1.5 m) away as its record says. Seeing the
+    goal as it is, the shipped MELA policy covered 0.81 m in these 8 s, the MoE 1.79 m."""
     pol = load_any_policy(name)
+    assert pol.goal_obs_max_m == 1.5
     env = LocomotionEnv("target-following", {"episode_s": 8.0})
     env.set_action_map(pol.action_map)
+    env.set_goal_obs_max(pol.goal_obs_max_m)
     obs, _ = env.reset(seed=3, options={"pose": "prone", "yaw": 0.0, "goal": (3.0, 0.0)})
     start = env.physics.base_pos()[:2].copy()
     for _ in range(env.max_steps):
@@ -132,7 +133,7 @@ def test_shipped_gated_policy_gets_up_and_trots(name: str) -> None:
         if trunc:
             break
     assert env.physics.tilt() < np.radians(30) and env.physics.base_height() > 0.38
-    assert float(np.linalg.norm(env.physics.base_pos()[:2] - start)) > 0.5  # >= 0.06 m/s
+    assert float(np.linalg.norm(env.physics.base_pos()[:2] - start)) > 1.2  # >= 0.15 m/s
 
 
 def test_eval_without_policy_uses_the_shipped_mela_policy(tmp_path: Path) -> None:

@@ -42,7 +42,10 @@ def sidecar(
         "n_experts": int(spec.get("n_experts", 1)),
         "with_gate": bool(with_gate),
         "actor": spec,
-        "inputs": {"obs": "(B, 25) float32, layout in observation"},
+        "inputs": {
+            "obs": "(B, 25) float32, layout in observation; a goal (x, y) farther than "
+            "observation.goal_obs_max_m (when > 0) scaled to that length, its direction kept"
+        },
         "outputs": outputs,
         **iface,
         "source": {

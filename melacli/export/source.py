@@ -13,7 +13,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from melacli.checkpoint import load_policy, policy_action_map, resolve_policy_file
+from melacli.checkpoint import (
+    load_policy,
+    policy_action_map,
+    policy_goal_obs_max,
+    resolve_policy_file,
+)
 from melacli.env import robot
 from melacli.export.formats import PARITY_MIN_OBS, Progress
 
@@ -41,10 +46,14 @@ class SourcePolicy:
 
     @property
     def env_config(self) -> dict[str, Any]:
-        """The training env config, with keys older runs lack set to their old meaning."""
+        """The training env config, with keys older runs lack set to their old meaning, and the
+        goal shown at most as far as the policy's observation record says (``goal_obs_max_m``,
+        which a shipped policy may set after training)."""
         from melacli.env.config import upgrade_env_dict
 
-        return upgrade_env_dict(dict(self.blob.get("config", {}).get("env", {})))
+        env = upgrade_env_dict(dict(self.blob.get("config", {}).get("env", {})))
+        env["goal_obs_max_m"] = policy_goal_obs_max(self.blob)
+        return env
 
     @property
     def action_map(self) -> Any:
