@@ -190,6 +190,13 @@ class RandomizeConfig(StrictModel):
         return _check_range(v, lo, hi, str(info.field_name))
 
 
+_TERRAIN_BOUNDS: dict[str, tuple[float, float]] = {
+    "top_m": (0.0, 1.0),
+    "ramp_deg": (0.0, 45.0),
+    "ramp_edge_m": (0.0, 0.5),
+}
+
+
 class TerrainConfig(StrictModel):
     """Uneven ground in training (:mod:`melacli.env.terrain`): static boxes (slabs, steps and
     ramps) placed at random around the start each episode from the env's seeded generator.
@@ -234,20 +241,11 @@ class TerrainConfig(StrictModel):
         "like standing too high)",
     )
 
-    @field_validator("top_m")
+    @field_validator(*_TERRAIN_BOUNDS)
     @classmethod
-    def _top(cls, v: Range) -> Range:
-        return _check_range(v, 0.0, 1.0, "top_m")
-
-    @field_validator("ramp_deg")
-    @classmethod
-    def _ramp_deg(cls, v: Range) -> Range:
-        return _check_range(v, 0.0, 45.0, "ramp_deg")
-
-    @field_validator("ramp_edge_m")
-    @classmethod
-    def _ramp_edge(cls, v: Range) -> Range:
-        return _check_range(v, 0.0, 0.5, "ramp_edge_m")
+    def _in_bounds(cls, v: Range, info: ValidationInfo) -> Range:
+        lo, hi = _TERRAIN_BOUNDS[str(info.field_name)]
+        return _check_range(v, lo, hi, str(info.field_name))
 
     @field_validator("sizes_m")
     @classmethod
