@@ -23,6 +23,7 @@ import pickle
 import re
 import time
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -277,34 +278,37 @@ def policy_action_map(blob: dict[str, Any]) -> Any:
     return ActionMap.from_config(env["action"])
 
 
+def _observed(blob: dict[str, Any], key: str, from_env: Callable[[dict[str, Any]], Any]) -> Any:
+    """``key`` of a policy file's observation record (``meta.observation``), else what
+    ``from_env`` reads off its config's env section (files from before the key)."""
+    obs = (blob.get("meta") or {}).get("observation") or {}
+    if key in obs:
+        return obs[key]
+    return from_env((blob.get("config") or {}).get("env") or {})
+
+
 def policy_lin_vel_frame(blob: dict[str, Any]) -> str:
     """The frame a policy observed its base velocity in (``env.lin_vel_frame``): its meta's
     observation record, else its config (files from before the key: the heading frame)."""
-    obs = (blob.get("meta") or {}).get("observation") or {}
-    if "lin_vel_frame" in obs:
-        return str(obs["lin_vel_frame"])
-    env = (blob.get("config") or {}).get("env") or {}
-    return str(env.get("lin_vel_frame", "heading"))
+    return str(_observed(blob, "lin_vel_frame", lambda env: env.get("lin_vel_frame", "heading")))
 
 
 def policy_goal_obs_max(blob: dict[str, Any]) -> float:
     """How far away a policy is shown its goal at most (m; ``env.goal_obs_max_m``): its meta's
     observation record, else its config; 0 (the goal as it is) for files from before the key."""
-    obs = (blob.get("meta") or {}).get("observation") or {}
-    if "goal_obs_max_m" in obs:
-        return float(obs["goal_obs_max_m"])
-    env = (blob.get("config") or {}).get("env") or {}
-    return float(env.get("goal_obs_max_m", 0.0))
+    return float(_observed(blob, "goal_obs_max_m", lambda env: env.get("goal_obs_max_m", 0.0)))
 
 
 def policy_trot_goal(blob: dict[str, Any]) -> float:
     """How far ahead along the desired heading a trotting policy saw its goal (m;
     ``env.trot_goal_m``); 0 for every other policy and for files from before the key."""
-    obs = (blob.get("meta") or {}).get("observation") or {}
-    if "trot_goal_m" in obs:
-        return float(obs["trot_goal_m"])
-    env = (blob.get("config") or {}).get("env") or {}
-    return float(env.get("trot_goal_m", 0.0)) if env.get("task") == "trotting" else 0.0
+    return float(
+        _observed(
+            blob,
+            "trot_goal_m",
+            lambda env: env.get("trot_goal_m", 0.0) if env.get("task") == "trotting" else 0.0,
+        )
+    )
 
 
 def save_policy(path: Path, actor: torch.nn.Module, meta: dict[str, Any], config: dict) -> None:

@@ -93,14 +93,15 @@ class ExportedPolicy:
             policy_trot_goal,
         )
 
-        self.trot_goal_m = policy_trot_goal({"meta": meta or {}})
+        blob = {"meta": meta or {}}  # the sidecar holds what a policy file's meta does
+        self.trot_goal_m = policy_trot_goal(blob)
         self.mask = layout.mask_for(observed_fields(self.task, self.trot_goal_m))
         n = int((meta or {}).get("n_experts", 0) or 0)
         self.n_experts = n if n > 1 else 0
         self.name = str(path)
-        self.action_map = policy_action_map({"meta": meta or {}})
-        self.lin_vel_frame = policy_lin_vel_frame({"meta": meta or {}})
-        self.goal_obs_max_m = policy_goal_obs_max({"meta": meta or {}})
+        self.action_map = policy_action_map(blob)
+        self.lin_vel_frame = policy_lin_vel_frame(blob)
+        self.goal_obs_max_m = policy_goal_obs_max(blob)
 
     def reset(self, env: Any) -> None:
         pass

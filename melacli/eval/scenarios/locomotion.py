@@ -330,8 +330,8 @@ class GoalReaching(Scenario):
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """The trunk ends within reach_m (0.5 m) of the goal and upright (last second)."""
         assert isinstance(p, GoalParams)
-        err = em.distance_error(tr)
-        return bool(len(err) and err[-1] <= p.reach_m and em.ends_upright(tr))
+        d = self.extra_metrics(tr, p)["final_distance_m"]
+        return bool(np.isfinite(d) and d <= p.reach_m and em.ends_upright(tr))
 
 
 class VariableSpeedParams(ScenarioParams):
