@@ -98,7 +98,8 @@ CONFIGS = [
             "gait": {"heading_gain": 2.0},
         },
     ),
-    # the training terrain: boxes placed at random each episode, feet and shins on their edges
+    # the training terrain: boxes placed at random each episode, feet and shins on their edges,
+    # and a slope whose foot lies within reach
     (
         "target-following",
         {
@@ -109,6 +110,8 @@ CONFIGS = [
                 "clear_m": 0.3,
                 "share": 0.8,
                 "ramp_share": 0.3,
+                "slope_share": 0.5,
+                "slope_start_m": [0.5, 0.8],
             },
         },
     ),

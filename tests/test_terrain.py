@@ -96,6 +96,55 @@ def test_no_ramps_keep_the_ground_of_a_seed() -> None:
     np.testing.assert_allclose(env.physics.data.mocap_pos[:2], first, atol=1e-8)
 
 
+def test_slope_rises_from_its_foot_at_its_angle() -> None:
+    """A slope in every episode (boxes off): flat floor up to its foot, slope_start_m from the
+    start, then slope_edge_m plus r tan(angle) at r m beyond it; the robot starts on the floor."""
+    env = _env(
+        share=0.0,
+        slope_share=1.0,
+        slope_deg=[6.0, 12.0],
+        slope_start_m=[0.8, 1.5],
+        slope_edge_m=[0.01, 0.04],
+    )
+    t = env.terrain
+    assert len(t.ids) == env.cfg.terrain.n_boxes + 1
+    for seed in range(4):
+        env.reset(seed=seed)
+        d = env.physics.data
+        g = t.ids[-1]
+        up = d.geom_xmat[g].reshape(3, 3)[:, 0]
+        angle = math.asin(up[2])
+        assert 6.0 - 1e-6 <= math.degrees(angle) <= 12.0 + 1e-6
+        heading = up[:2] / np.linalg.norm(up[:2])
+        r = np.linspace(0.0, 6.0, 601)
+        h = t.ground(d, r[:, None] * heading)
+        foot = r[np.argmax(h > 0)]  # first point on the slope
+        assert 0.8 - 0.011 <= foot <= 1.5 + 1e-9
+        assert np.all(h[r < foot - 1e-9] == 0.0)
+        edge = h[r >= foot][0]  # the edge, measured at most 1 cm past the foot
+        beyond = r > foot + 0.01
+        slope = np.diff(h[beyond]) / np.diff(r[beyond])
+        np.testing.assert_allclose(slope, math.tan(angle), rtol=1e-6)
+        assert 0.01 - 1e-9 <= edge <= 0.04 + 0.01 * math.tan(angle) + 1e-9
+        assert np.all(d.geom_xpos[t.ids[:-1]][:, 2] == PARK_Z)  # share 0: the boxes parked
+        assert lowest_point(env.physics) == pytest.approx(0.002, abs=1e-6)
+
+
+def test_no_slope_adds_no_box_and_a_slope_keeps_the_boxes_of_a_seed() -> None:
+    """slope_share 0 (the default) puts no slope box in the model; with one, its draws come
+    after the boxes', so seed 5's boxes are the same (as written at 52f93d7)."""
+    assert len(_env().terrain.ids) == EnvConfig().terrain.n_boxes
+    env = _env(slope_share=0.5)
+    env.reset(seed=5)
+    first = [[-1.680398217, -1.784924209, -0.053622019], [-1.512671945, -1.872328389, -0.056202043]]
+    np.testing.assert_allclose(env.physics.data.mocap_pos[:2], first, atol=1e-8)
+    out = []
+    for s in range(40):
+        env.reset(seed=s)
+        out.append(bool(env.physics.data.mocap_pos[env.terrain.mocap[-1], 2] > PARK_Z / 2))
+    assert 10 < sum(out) < 30
+
+
 def test_same_seed_same_ground_other_seed_other_ground() -> None:
     a, b = _env(), _env()
     a.reset(seed=3)
@@ -231,6 +280,9 @@ def test_terrain_on_a_model_without_boxes_is_a_clear_error() -> None:
         ({"ramp_deg": [5.0, 50.0]}, "ramp_deg"),
         ({"ramp_edge_m": [0.1, 0.0]}, "ramp_edge_m"),
         ({"ramp_share": 1.5}, "ramp_share"),
+        ({"slope_deg": [5.0, 40.0]}, "slope_deg"),
+        ({"slope_start_m": [0.1, 1.0]}, "slope_start_m"),
+        ({"slope_size_m": [10.0, 0.0, 0.4]}, "slope_size_m"),
     ],
 )
 def test_bad_ranges_name_the_field(terrain: dict, field: str) -> None:

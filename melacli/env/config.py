@@ -194,6 +194,9 @@ _TERRAIN_BOUNDS: dict[str, tuple[float, float]] = {
     "top_m": (0.0, 1.0),
     "ramp_deg": (0.0, 45.0),
     "ramp_edge_m": (0.0, 0.5),
+    "slope_deg": (0.0, 30.0),
+    "slope_start_m": (0.5, 10.0),
+    "slope_edge_m": (0.0, 0.5),
 }
 
 
@@ -234,6 +237,27 @@ class TerrainConfig(StrictModel):
     ramp_edge_m: Range = Field(
         (0.0, 0.05), description="height of a ramp's low edge above the floor (m)"
     )
+    slope_share: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="share of episodes with a slope: one large box (slope_size_m) laid as a "
+        "hillside that rises from a line slope_start_m from the start, at a random heading, "
+        "by slope_deg, its low edge slope_edge_m above the floor (the seesaw's plank: 10 deg, "
+        "a 4.9 cm edge); independent of share; 0 adds no box to the model",
+    )
+    slope_deg: Range = Field((5.0, 12.0), description="slope inclination range (deg)")
+    slope_start_m: Range = Field(
+        (0.6, 2.0), description="distance of the slope's foot from the start (m)"
+    )
+    slope_edge_m: Range = Field(
+        (0.0, 0.05), description="height of the slope's low edge above the floor (m)"
+    )
+    slope_size_m: tuple[float, float, float] = Field(
+        (10.0, 14.0, 0.4),
+        description="the slope box (up the slope, across, thick; m): long and wide enough that "
+        "goals within 6 m rarely reach its far end or sides",
+    )
     heights: Literal["ground", "floor"] = Field(
         "ground",
         description="the rewards' trunk and foot heights measured from the ground under each "
@@ -254,6 +278,18 @@ class TerrainConfig(StrictModel):
             if not all(0.01 <= x <= 5.0 for x in s):
                 raise ValueError(f"every box size must lie in [0.01, 5] m; got {list(s)}")
         return v
+
+    @field_validator("slope_size_m")
+    @classmethod
+    def _slope_size(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(0.05 <= x <= 50.0 for x in v):
+            raise ValueError(f"every side must lie in [0.05, 50] m; got {list(v)}")
+        return v
+
+    @property
+    def total_boxes(self) -> int:
+        """Boxes in the model: ``n_boxes``, plus the slope's when ``slope_share`` > 0."""
+        return self.n_boxes + (1 if self.slope_share > 0 else 0)
 
 
 class EnvConfig(StrictModel):

@@ -14,6 +14,14 @@ are parked under the floor and the episode is on flat ground. No part of a box l
 ``clear_m`` of the start (its centre is pushed out to ``clear_m`` plus its half-diagonal), so
 the robot never starts on or in one.
 
+A slope (``slope_share`` of the episodes, 0 by default, drawn apart from ``share``): one more,
+large box (``slope_size_m``, its own mocap body ``terrain<n_boxes>``, in the model only when
+``slope_share`` > 0) laid as a hillside. Its top face rises from a straight foot at a random
+heading, ``slope_start_m`` from the start, by ``slope_deg``, the foot's edge ``slope_edge_m``
+above the floor, so a goal on its side is a sustained climb and one beyond it a descent, like
+the seesaw's plank but without its sides. Boxes under it are hidden; boxes beside it still poke
+out of the floor.
+
 Why mocap bodies: a box moves by its ``data.mocap_pos`` / ``mocap_quat``, with no recompilation,
 and collides where it is. (Moving a world-body geom's ``model.geom_pos`` does not work: the
 world body's collision tree is built at compile time, so the robot would walk through it.)
@@ -46,9 +54,11 @@ _CONTACT = {"contype": 2, "conaffinity": 3}  # as the floor: the robot collides,
 
 
 def add_boxes(spec: mujoco.MjSpec, cfg: TerrainConfig) -> None:
-    """Add ``cfg.n_boxes`` boxes, each the one geom of its own mocap body, parked, to ``spec``."""
-    for i in range(cfg.n_boxes):
-        sx, sy, sz = cfg.sizes_m[i % len(cfg.sizes_m)]
+    """Add ``cfg.n_boxes`` boxes (and the slope's, last, when ``cfg.slope_share`` > 0), each
+    the one geom of its own mocap body, parked, to ``spec``."""
+    for i in range(cfg.total_boxes):
+        is_slope = i == cfg.n_boxes
+        sx, sy, sz = cfg.slope_size_m if is_slope else cfg.sizes_m[i % len(cfg.sizes_m)]
         body = spec.worldbody.add_body(name=f"{PREFIX}{i}", mocap=True, pos=[0.0, 0.0, PARK_Z])
         body.add_geom(
             name=f"{PREFIX}{i}",
@@ -114,12 +124,12 @@ class Terrain:
     """
 
     def __init__(self, model: mujoco.MjModel, cfg: TerrainConfig) -> None:
-        ids = box_ids(model, cfg.n_boxes)
+        ids = box_ids(model, cfg.total_boxes)
         if ids is None:
             from melacli.errors import MelaError
 
             raise MelaError(
-                f"env.terrain: the model lacks the {cfg.n_boxes} boxes '{PREFIX}0' ...; "
+                f"env.terrain: the model lacks the {cfg.total_boxes} boxes '{PREFIX}0' ...; "
                 "build it with melacli.env.locomotion.load_model(terrain=cfg)"
             )
         self.cfg = cfg
@@ -129,15 +139,23 @@ class Terrain:
     def reset(self, data: mujoco.MjData, parent: np.random.Generator) -> bool:
         """Place (or park) every box in ``data`` for a new episode (a generator seeded from
         ``parent``) around the start, the world origin, where every episode begins; returns
-        whether this episode has boxes. Call after ``mj_resetData``."""
+        whether this episode has boxes or a slope. Call after ``mj_resetData``."""
         c = self.cfg
         rng = np.random.default_rng(int(parent.integers(2**63)))
-        n = len(self.ids)
         on = bool(rng.random() < c.share)
-        if not on:
+        if on:
+            self._place_boxes(data, rng)
+        else:
             data.mocap_pos[self.mocap] = [0.0, 0.0, PARK_Z]
             data.mocap_quat[self.mocap] = [1.0, 0.0, 0.0, 0.0]
-            return False
+        if c.slope_share > 0:  # drawn only then (and last), so grounds without keep their seeds
+            on = self._place_slope(data, rng) or on
+        return on
+
+    def _place_boxes(self, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        """Place the ``n_boxes`` boxes (not the slope) at random around the start."""
+        c = self.cfg
+        n = c.n_boxes
         xy = rng.uniform(-c.field_m, c.field_m, (n, 2))
         yaw = rng.uniform(-math.pi, math.pi, n)
         lim = math.radians(c.max_tilt_deg)
@@ -149,7 +167,7 @@ class Terrain:
             edge = rng.uniform(*c.ramp_edge_m, n)
             roll[ramp], pitch[ramp] = 0.0, slope[ramp]
             # the top face's low edge at `edge`: its highest point is 2 * half-length * sin higher
-            top[ramp] = edge[ramp] + 2.0 * self.half[ramp, 0] * np.abs(np.sin(slope[ramp]))
+            top[ramp] = edge[ramp] + 2.0 * self.half[:n][ramp, 0] * np.abs(np.sin(slope[ramp]))
         mat = np.empty(9)
         for i in range(n):
             q = rpy_to_quat(roll[i], pitch[i], yaw[i])
@@ -162,6 +180,29 @@ class Terrain:
                 xy[i] = (xy[i] / d if d > 1e-9 else np.array([1.0, 0.0])) * need
             data.mocap_pos[self.mocap[i]] = [xy[i, 0], xy[i, 1], top[i] - reach_z]
             data.mocap_quat[self.mocap[i]] = q
+
+    def _place_slope(self, data: mujoco.MjData, rng: np.random.Generator) -> bool:
+        """Lay the slope box (with probability ``slope_share``; else park it); returns whether
+        it is out. Its top face's low edge (the foot) runs across the heading ``psi`` at
+        ``slope_start_m`` from the start, ``slope_edge_m`` above the floor, and the face rises
+        by ``slope_deg`` away from the start."""
+        c = self.cfg
+        k = self.mocap[c.n_boxes]
+        on = bool(rng.random() < c.slope_share)
+        theta = math.radians(rng.uniform(*c.slope_deg))
+        psi = rng.uniform(-math.pi, math.pi)
+        start, edge = rng.uniform(*c.slope_start_m), rng.uniform(*c.slope_edge_m)
+        if not on:
+            data.mocap_pos[k] = [0.0, 0.0, PARK_Z]
+            data.mocap_quat[k] = [1.0, 0.0, 0.0, 0.0]
+            return False
+        length, _, thick = c.slope_size_m
+        cp, sp, ct, st = math.cos(psi), math.sin(psi), math.cos(theta), math.sin(theta)
+        up = np.array([ct * cp, ct * sp, st])  # the box's x axis: up the slope
+        normal = np.array([-st * cp, -st * sp, ct])  # its z axis: the top face's normal
+        foot = np.array([start * cp, start * sp, edge])  # middle of the top face's low edge
+        data.mocap_pos[k] = foot + length / 2 * up - thick / 2 * normal
+        data.mocap_quat[k] = rpy_to_quat(0.0, -theta, psi)
         return True
 
     def ground(self, data: mujoco.MjData, xy: np.ndarray) -> np.ndarray:
