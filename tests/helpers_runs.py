@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from melacli.checkpoint import atomic_write_json, make_meta, save_policy
+from melacli.checkpoint import atomic_write_json, save_policy
+from melacli.interface import make_meta
 from melacli.nets import build_actor
 from melacli.train.runconfig import load_run_config
 

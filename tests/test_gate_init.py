@@ -227,8 +227,8 @@ def test_turning_reference_scales_the_stride_per_side() -> None:
 def test_steering_copies_are_fitted_to_the_turning_references(one_torch_thread) -> None:
     """With steer_turn, trotting copies N/2 and N/2+1 act like the left / right turning
     reference and no longer like the trotting expert; the other copies are untouched."""
-    from melacli.checkpoint import policy_trot_goal
     from melacli.env import layout
+    from melacli.interface import policy_trot_goal
 
     cfg = load_run_config("cotrain", "quick").env
     tr, blob = load_policy("trotting")
@@ -384,9 +384,9 @@ def test_steering_copies_fitted_to_target_followings_own_reference(one_torch_thr
     """steer_goal: the fit replays target following's steered reference from the gait (no fall
     poses): the first target is that reference's action at reset; both copies move away from
     the trotting expert and the fit lowers its loss."""
-    from melacli.checkpoint import policy_trot_goal
     from melacli.env import layout
     from melacli.env.locomotion import LocomotionEnv
+    from melacli.interface import policy_trot_goal
     from melacli.train.imitation import ImitationConfig, collect
 
     quick = load_run_config("cotrain", "quick").env

@@ -26,10 +26,11 @@ from helpers_train import (
 )
 
 from melacli import __version__
-from melacli.checkpoint import load_checkpoint, load_policy, make_meta, save_policy
+from melacli.checkpoint import load_checkpoint, load_policy, save_policy
 from melacli.env import layout, robot
 from melacli.env.control import ActionMap
 from melacli.errors import MelaError
+from melacli.interface import make_meta
 from melacli.nets import build_actor
 from melacli.train.stages import continued_actor, cotrain, cotrain_actor, resume
 from melacli.train.trainer import SAC_METRICS
@@ -449,7 +450,7 @@ def test_cotrain_actor_with_experts_that_see_the_goal_and_a_gate_that_sees_the_j
 def test_policy_files_record_how_far_they_see_their_goal() -> None:
     """``env.goal_obs_max_m`` goes into a policy's observation record; a file's record wins
     over its config, and a file from before the key sees its goal as it is (0)."""
-    from melacli.checkpoint import policy_goal_obs_max
+    from melacli.interface import policy_goal_obs_max
 
     cfg = tiny_cfg("cotrain", "env.goal_obs_max_m=1.5")
     expert = build_actor("expert", expert_hidden=(8, 8), seed=0)
@@ -467,7 +468,7 @@ def test_cotrain_actor_holds_a_heading_holding_trotting_experts_goal_ahead(
     """A trotting expert that saw a goal 2 m ahead (``env.trot_goal_m``) loads into the
     paper's 23 expert inputs as itself with the goal held at (2, 0) (on course), and into
     inputs with the goal as itself; its meta records the goal ahead."""
-    from melacli.checkpoint import policy_trot_goal
+    from melacli.interface import policy_trot_goal
 
     fall, _ = experts
     wide = ["sac.expert_obs=joint_pos,gravity,ang_vel,lin_vel,phase,goal", "env.trot_goal_m=2.0"]

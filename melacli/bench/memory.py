@@ -67,7 +67,8 @@ def _fill(replay: Any, n: int, seed: int = 0) -> None:
 def _random_expert(cotrain_cfg: Any, stage: str, path: Path, seed: int) -> None:
     """Save a randomly initialised stage-1 expert of ``stage`` (with the stage-2 config's
     expert sizes) as a policy file."""
-    from melacli.checkpoint import make_meta, save_policy
+    from melacli.checkpoint import save_policy
+    from melacli.interface import make_meta
     from melacli.train.runconfig import load_run_config
     from melacli.train.stages import expert_actor
 

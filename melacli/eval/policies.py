@@ -32,8 +32,8 @@ class TorchPolicy:
     def __init__(self, path: str | Path) -> None:
         import torch
 
-        from melacli.checkpoint import (
-            load_policy,
+        from melacli.checkpoint import load_policy
+        from melacli.interface import (
             policy_action_map,
             policy_goal_obs_max,
             policy_lin_vel_frame,
@@ -86,7 +86,7 @@ class ExportedPolicy:
 
         self.fn, meta = export.load_exported(path)
         self.task = str((meta or {}).get("task", "target-following"))
-        from melacli.checkpoint import (
+        from melacli.interface import (
             policy_action_map,
             policy_goal_obs_max,
             policy_lin_vel_frame,

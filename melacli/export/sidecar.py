@@ -9,11 +9,11 @@ from pathlib import Path
 from typing import Any
 
 from melacli import __version__
-from melacli.checkpoint import describe_interface
 from melacli.export.formats import EXPORT_FORMAT, EXPORT_VERSION, ONNX_OPSET
 from melacli.export.npz import npz_equations
 from melacli.export.parity import ParityResult
 from melacli.export.source import SourcePolicy
+from melacli.interface import describe_interface
 from melacli.policies import file_sha256
 
 

@@ -13,14 +13,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from melacli.checkpoint import (
-    load_policy,
-    policy_action_map,
-    policy_goal_obs_max,
-    resolve_policy_file,
-)
+from melacli.checkpoint import load_policy, resolve_policy_file
 from melacli.env import robot
 from melacli.export.formats import PARITY_MIN_OBS, Progress
+from melacli.interface import policy_action_map, policy_goal_obs_max
 
 
 @dataclass

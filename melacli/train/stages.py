@@ -15,13 +15,13 @@ from melacli.checkpoint import (
     load_checkpoint,
     load_policy,
     new_run_dir,
-    policy_trot_goal,
     read_json,
     resolve_policy_file,
 )
 from melacli.env import layout
 from melacli.env.config import upgrade_env_dict
 from melacli.errors import MelaError
+from melacli.interface import policy_trot_goal
 from melacli.nets import build_actor
 from melacli.train.runconfig import CotrainConfig, PretrainConfig
 from melacli.train.runtime import TrainResult
@@ -117,9 +117,9 @@ def check_action_map(name: str, path: Path, blob: dict[str, Any], cfg: CotrainCo
     that observe it): raise a one-line error when they do not."""
     import numpy as np
 
-    from melacli.checkpoint import policy_action_map, policy_lin_vel_frame
     from melacli.env.control import ActionMap
     from melacli.env.tasks import TASKS
+    from melacli.interface import policy_action_map, policy_lin_vel_frame
 
     mine, theirs = ActionMap.from_config(cfg.env.action), policy_action_map(blob)
     if not (np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)):

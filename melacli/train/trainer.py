@@ -24,18 +24,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from melacli.checkpoint import (
-    CHECKPOINT_FORMAT,
-    atomic_torch_save,
-    atomic_write_json,
-    make_meta,
-    save_policy,
-)
+from melacli.checkpoint import CHECKPOINT_FORMAT, atomic_torch_save, atomic_write_json, save_policy
 from melacli.env.control import ActionMap
 from melacli.env.procvec import ProcVectorEnv
 from melacli.env.randomize import DRAW_NAMES
 from melacli.env.vector import VectorEnv
 from melacli.errors import MelaError
+from melacli.interface import make_meta
 from melacli.train.augment import Mirror
 from melacli.train.metrics import MetricsWriter, plot_learning_curve
 from melacli.train.monitor import evaluate, gate_stats, log_draws
