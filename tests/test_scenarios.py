@@ -199,6 +199,23 @@ def test_seesaw_starts_low_end_down_within_10_deg() -> None:
     assert math.degrees(math.asin(x_axis[2])) == pytest.approx(10.0, abs=1e-6)  # +x end up
 
 
+@pytest.mark.parametrize(("deg", "edge"), [(10.0, 0.049), (5.0, 0.0)])
+def test_hillside_rises_from_its_edge_at_its_angle(deg: float, edge: float) -> None:
+    """``hillside``: rays straight down meet the floor before the foot (x = 0.6 m) and the
+    slope's top beyond it at edge + (x - 0.6) tan(angle); the robot starts on the floor."""
+    s, p, env, _ = make("hillside", [f"slope_deg={deg}", f"edge_m={edge}"])
+    m, d = env.model, env.physics.data
+    geomid = np.zeros(1, np.int32)
+    for x, want in [(0.5, 0.0), (0.7, edge + 0.1 * math.tan(math.radians(deg)))]:
+        for y in (-1.4, 0.0, 1.4):
+            dist = mujoco.mj_ray(
+                m, d, np.array([x, y, 3.0]), np.array([0, 0, -1.0]), None, 1, -1, geomid
+            )
+            assert 3.0 - dist == pytest.approx(want, abs=1e-9), (x, y)
+    assert env.physics.base_pos()[2] < 0.6  # on the floor, not on the slope
+    assert p.start_m == 0.6 and p.climb_m == 1.5
+
+
 def test_target_following_path_straight_then_sine() -> None:
     s = get_scenario("target-following")
     p = s.params()

@@ -4,7 +4,7 @@
   :class:`~melacli.eval.scenarios.base.Scenario`;
 - :mod:`~melacli.eval.scenarios.locomotion`: flat trotting, the disturbance base, steering on
   the spot, target following, variable speed;
-- :mod:`~melacli.eval.scenarios.terrain`: gravel, inclined slabs, seesaw, rough planks;
+- :mod:`~melacli.eval.scenarios.terrain`: gravel, inclined slabs, seesaw, hillside, rough planks;
 - :mod:`~melacli.eval.scenarios.robustness`: mass, motor failure, slippery floor, box impact,
   cliff, push;
 - :mod:`~melacli.eval.scenarios.fall_poses`: fall recovery from the nine poses;
@@ -37,7 +37,7 @@ from melacli.eval.scenarios.robustness import (
     Push,
     Slippery,
 )
-from melacli.eval.scenarios.terrain import Gravel, InclinedSlabs, RoughPlanks, Seesaw
+from melacli.eval.scenarios.terrain import Gravel, Hillside, InclinedSlabs, RoughPlanks, Seesaw
 
 __all__ = ["SCENARIOS", "TRUNK_GEOM", "Scenario", "ScenarioParams", "get_scenario", "select"]
 
@@ -58,6 +58,9 @@ def _registry() -> dict[str, Scenario]:
         Gravel("gravel", "free cubes of 0.02, 0.035, 0.05 m (fig. S14A)"),
         InclinedSlabs("inclined-slabs", "0.4 x 0.4 x 0.2 m slabs, random orientations (S14B)"),
         Seesaw("seesaw", "seesaw tipping up to 10 deg (fig. S14C)"),
+        Hillside(
+            "hillside", "a fixed 10 deg slope with the seesaw's 4.9 cm edge (--set slope_deg=5)"
+        ),
         RoughPlanks("rough-planks", "free 2.5 kg planks 1.2 x 0.12 x 0.02 m (fig. S14D)"),
         Mass("mass", "robot mass scaled (--set scale=1.4)"),
     ]

@@ -1,4 +1,5 @@
-"""Terrain scenarios (fig. S14): gravel, inclined slabs, a seesaw and rough planks."""
+"""Terrain scenarios (fig. S14): gravel, inclined slabs, a seesaw and rough planks; and a
+static hillside, the seesaw's climb without its tipping."""
 
 from __future__ import annotations
 
@@ -183,6 +184,58 @@ class Seesaw(LocomotionScenario):
         assert isinstance(p, SeesawParams)
         crossed = len(tr) > 0 and float(tr["base_pos"][:, 0].max()) > self.pivot_x(p)
         return crossed and LocomotionScenario.success(self, tr, p)
+
+
+class HillsideParams(LocomotionParams):
+    episode_s: float = Field(15.0, gt=0, le=120, description="episode length (s)")
+    slope_deg: float = Field(10.0, ge=0, le=30, description="inclination (deg): the seesaw's")
+    edge_m: float = Field(
+        0.049, ge=0, le=0.3, description="height of the slope's low edge (m): the seesaw's plank"
+    )
+    start_m: float = Field(0.6, ge=0.45, le=10, description="the slope's foot at x (m)")
+    length_m: float = Field(6.0, gt=0.5, le=20, description="slope length (m)")
+    width_m: float = Field(3.0, gt=0.3, le=10, description="slope width (m)")
+    climb_m: float = Field(
+        1.5, gt=0, le=20, description="success: the trunk gets this far up past the foot (m)"
+    )
+
+
+class Hillside(LocomotionScenario):
+    """A static slope rising from x = start_m, its low edge edge_m high: the seesaw's plank
+    (10 deg, 4.9 cm) as a long fixed ramp, so a failure is the climb or the edge, not the
+    tipping."""
+
+    Params = HillsideParams
+    THICK = 0.2
+
+    def edit_spec(self, spec, p, rng):  # type: ignore[no-untyped-def]
+        assert isinstance(p, HillsideParams)
+        th = math.radians(p.slope_deg)
+        up = np.array([math.cos(th), 0.0, math.sin(th)])  # the box's x axis, world
+        normal = np.array([-math.sin(th), 0.0, math.cos(th)])  # its z axis: the top's normal
+        foot = np.array([p.start_m, 0.0, p.edge_m])  # the top face's low edge, mid-width
+        centre = foot + p.length_m / 2 * up - self.THICK / 2 * normal
+        spec.worldbody.add_geom(
+            name="hillside",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[p.length_m / 2, p.width_m / 2, self.THICK / 2],
+            pos=centre.tolist(),
+            quat=_quat(0, -th, 0),
+            rgba=[0.55, 0.5, 0.4, 1],
+            **WORLD,
+        )
+
+    def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
+        assert isinstance(p, HillsideParams)
+        climb = float(tr["base_pos"][:, 0].max()) - p.start_m if len(tr) else float("nan")
+        return super().extra_metrics(tr, p) | {"climb_m": climb}
+
+    def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
+        """The trotting rule (no fall, ends upright, mean forward speed >= min_speed_frac of
+        the reference) and the trunk gets climb_m up the slope past its foot."""
+        assert isinstance(p, HillsideParams)
+        climbed = len(tr) > 0 and float(tr["base_pos"][:, 0].max()) - p.start_m >= p.climb_m
+        return climbed and LocomotionScenario.success(self, tr, p)
 
 
 class PlankParams(FieldParams):
