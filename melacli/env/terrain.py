@@ -105,6 +105,20 @@ def ground_heights(
     return np.maximum(top.max(axis=-1), 0.0)
 
 
+def slope_pose(
+    start: float, edge: float, theta: float, psi: float, length: float, thick: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """((3,) centre, (4,) quaternion wxyz) of a ``length`` x any width x ``thick`` m box laid
+    as a slope: its top face rises by ``theta`` (rad) along the heading ``psi`` (rad) from a
+    straight low edge (the foot) ``start`` m from the origin along that heading, ``edge`` m
+    above the floor, the foot centred on the heading line."""
+    cp, sp, ct, st = math.cos(psi), math.sin(psi), math.cos(theta), math.sin(theta)
+    up = np.array([ct * cp, ct * sp, st])  # the box's x axis: up the slope
+    normal = np.array([-st * cp, -st * sp, ct])  # its z axis: the top face's normal
+    foot = np.array([start * cp, start * sp, edge])  # middle of the top face's low edge
+    return foot + length / 2 * up - thick / 2 * normal, rpy_to_quat(0.0, -theta, psi)
+
+
 def box_ids(model: mujoco.MjModel, n: int) -> tuple[np.ndarray, np.ndarray] | None:
     """((n,) geom ids, (n,) mocap ids) of the boxes ``terrain0`` ... in ``model``; None if any
     is missing."""
@@ -197,12 +211,7 @@ class Terrain:
             data.mocap_quat[k] = [1.0, 0.0, 0.0, 0.0]
             return False
         length, _, thick = c.slope_size_m
-        cp, sp, ct, st = math.cos(psi), math.sin(psi), math.cos(theta), math.sin(theta)
-        up = np.array([ct * cp, ct * sp, st])  # the box's x axis: up the slope
-        normal = np.array([-st * cp, -st * sp, ct])  # its z axis: the top face's normal
-        foot = np.array([start * cp, start * sp, edge])  # middle of the top face's low edge
-        data.mocap_pos[k] = foot + length / 2 * up - thick / 2 * normal
-        data.mocap_quat[k] = rpy_to_quat(0.0, -theta, psi)
+        data.mocap_pos[k], data.mocap_quat[k] = slope_pose(start, edge, theta, psi, length, thick)
         return True
 
     def ground(self, data: mujoco.MjData, xy: np.ndarray) -> np.ndarray:

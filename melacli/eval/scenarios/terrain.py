@@ -11,6 +11,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from melacli.env.poses import rpy_to_quat
+from melacli.env.terrain import slope_pose
 from melacli.eval import metrics as em
 from melacli.eval.scenarios.base import LOOSE, WORLD, LocomotionParams, ScenarioParams
 from melacli.eval.scenarios.locomotion import LocomotionScenario
@@ -211,16 +212,13 @@ class Hillside(LocomotionScenario):
     def edit_spec(self, spec, p, rng):  # type: ignore[no-untyped-def]
         assert isinstance(p, HillsideParams)
         th = math.radians(p.slope_deg)
-        up = np.array([math.cos(th), 0.0, math.sin(th)])  # the box's x axis, world
-        normal = np.array([-math.sin(th), 0.0, math.cos(th)])  # its z axis: the top's normal
-        foot = np.array([p.start_m, 0.0, p.edge_m])  # the top face's low edge, mid-width
-        centre = foot + p.length_m / 2 * up - self.THICK / 2 * normal
+        centre, quat = slope_pose(p.start_m, p.edge_m, th, 0.0, p.length_m, self.THICK)
         spec.worldbody.add_geom(
             name="hillside",
             type=mujoco.mjtGeom.mjGEOM_BOX,
             size=[p.length_m / 2, p.width_m / 2, self.THICK / 2],
             pos=centre.tolist(),
-            quat=_quat(0, -th, 0),
+            quat=quat.tolist(),
             rgba=[0.55, 0.5, 0.4, 1],
             **WORLD,
         )
