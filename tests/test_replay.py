@@ -87,3 +87,25 @@ def test_a_drawn_batch_is_a_copy_and_matches_the_drawn_indices() -> None:
     for k in batch:
         assert torch.equal(batch[k], before[k])
     assert buf.sample(4)["reward"].min().item() >= 100
+
+
+def test_extend_from_state_appends_oldest_first_and_keeps_the_newest() -> None:
+    """A wrapped buffer's transitions move to another buffer in the order they were added:
+    into a smaller one the newest survive, into a larger one all of them, then new ones follow."""
+    src = ReplayBuffer(5, obs_dim=3, act_dim=2)
+    _fill(src, 0, 7)  # wrapped: holds ids 2..6, the oldest (2) at ptr 2
+    state = src.state_dict(copy=False)
+    small = ReplayBuffer(3, obs_dim=3, act_dim=2)
+    assert small.extend_from_state(state) == 3
+    oldest_first = np.roll(small.data["reward"], -small.ptr)  # a full buffer: oldest at ptr
+    assert oldest_first.tolist() == [4, 5, 6] and len(small) == 3
+    big = ReplayBuffer(10, obs_dim=3, act_dim=2, seed=3)
+    rng_before = big.rng.bit_generator.state
+    assert big.extend_from_state(state) == 5
+    assert big.data["reward"][:5].tolist() == [2, 3, 4, 5, 6] and len(big) == 5
+    assert big.data["next_obs"][:5, 0].tolist() == [2.5, 3.5, 4.5, 5.5, 6.5]
+    assert big.rng.bit_generator.state == rng_before
+    _fill(big, 7, 2)
+    assert big.data["reward"][:7].tolist() == [2, 3, 4, 5, 6, 7, 8]
+    with pytest.raises(ValueError, match="obs"):
+        ReplayBuffer(4, obs_dim=4, act_dim=2).extend_from_state(state)

@@ -553,6 +553,78 @@ def test_cotrain_init_continues_a_gated_policy_and_checks_its_shape(tmp_path: Pa
         )
 
 
+def test_cotrain_init_carry_starts_from_the_runs_critics_temperature_and_replay(
+    tmp_path: Path,
+) -> None:
+    """``init_carry`` takes the critics, the temperature and the replay of the ``--init`` run's
+    checkpoint instead of fresh ones; with updates held back by the warm-up, the new run's
+    checkpoint still holds them exactly, and its meta says what was carried."""
+    from melacli.train.stages import _carried_state
+    from melacli.train.trainer import Trainer
+
+    fall = shared_run("fall-recovery")
+    trot = shared_run("trotting", SHORT)
+    first = tmp_path / "co"
+    cotrain(
+        tiny_cfg("cotrain", "experts=4", SHORT, "sac.init_alpha=0.2"), fall, trot, tmp_path, first
+    )
+    src = load_checkpoint(first)["sac"]
+    assert float(src["log_alpha"].exp()) != pytest.approx(0.05)  # it learned its own alpha
+    carry = 'init_carry=["critics","temperature","replay"]'
+    more = tiny_cfg("cotrain", "experts=4", SHORT, f'init="{first}"', carry, "sac.init_alpha=0.05")
+    state = _carried_state(more, first)
+    actor, _ = continued_actor(more, first)
+    trainer = Trainer(more, actor, tmp_path / "t", "cotrain", "cotrain")
+    try:
+        got = trainer.carry(state, list(more.init_carry))
+        assert_same_state(trainer.sac.critic.state_dict(), src["critic"])
+        assert_same_state(trainer.sac.critic_target.state_dict(), src["critic_target"])
+        assert float(trainer.sac.alpha.log()) == pytest.approx(float(src["log_alpha"]))
+        rep = state["replay"]
+        assert got["replay_transitions"] == len(trainer.replay) == int(rep["size"])
+        order = np.roll(np.arange(int(rep["size"])), -int(rep["ptr"]))
+        assert np.array_equal(trainer.replay.data["reward"], np.asarray(rep["reward"])[order])
+    finally:
+        trainer.close()
+    held = tiny_cfg(
+        "cotrain",
+        "experts=4",
+        SHORT,
+        f'init="{first}"',
+        'init_carry=["critics"]',
+        "sac.warmup=100000",
+    )
+    cotrain(held, fall, trot, tmp_path, tmp_path / "co2")
+    after = load_checkpoint(tmp_path / "co2")["sac"]
+    assert_same_state(after["critic"], src["critic"])  # no update ran: still the carried ones
+    assert float(after["log_alpha"].exp()) == pytest.approx(held.sac.init_alpha)  # not carried
+    carried = json.loads((tmp_path / "co2" / "meta.json").read_text())["init"]["carried"]
+    assert carried["parts"] == ["critics"] and carried["from_samples"] == 200
+
+
+def test_cotrain_init_carry_needs_a_cotrain_run_folder(tmp_path: Path) -> None:
+    fall = shared_run("fall-recovery")
+    trot = shared_run("trotting", SHORT)
+    first = tmp_path / "co"
+    cotrain(tiny_cfg("cotrain", "experts=4", SHORT), fall, trot, tmp_path, first)
+    carry = 'init_carry=["critics"]'
+    with pytest.raises(MelaError, match="init_carry: .* no --init run"):
+        cotrain(
+            tiny_cfg("cotrain", "experts=4", SHORT, carry), fall, trot, tmp_path, tmp_path / "a"
+        )
+    with pytest.raises(MelaError, match="init_carry: .* not a run folder with a checkpoint.pt"):
+        cfg = tiny_cfg("cotrain", "experts=4", SHORT, f'init="{first / "policy.pt"}"', carry)
+        cotrain(cfg, fall, trot, tmp_path, tmp_path / "b")
+    with pytest.raises(MelaError, match="init_carry: .* sac.critic_hidden"):
+        cfg = tiny_cfg(
+            "cotrain", "experts=4", SHORT, f'init="{first}"', carry, "sac.critic_hidden=[16,16]"
+        )
+        cotrain(cfg, fall, trot, tmp_path, tmp_path / "c")
+    assert not (tmp_path / "c").exists()  # the failed run's folder is removed
+    with pytest.raises(MelaError, match="init_carry"):
+        tiny_cfg("cotrain", 'init_carry=["replay","replay"]')
+
+
 @pytest.mark.parametrize("arch", ["mela", "moe"])
 def test_cotrain_resume_continues_the_run_exactly(tmp_path: Path, arch: str) -> None:
     fall = shared_run("fall-recovery")

@@ -136,6 +136,27 @@ class ReplayBuffer:
             **arrays,
         }
 
+    def extend_from_state(self, state: dict[str, Any]) -> int:
+        """Append the transitions of another buffer's :meth:`state_dict`, oldest first (so the
+        newest ``capacity`` of them are kept); this buffer's RNG is untouched. Returns how many
+        transitions this buffer holds from it."""
+        size, ptr = int(state["size"]), int(state["ptr"])
+        for name in FIELDS:
+            arr = state[name]
+            width = self.data[name].shape[1:]
+            if tuple(arr.shape[1:]) != width or arr.shape[0] != size:
+                raise ValueError(f"replay field {name}: shape {tuple(arr.shape)} does not fit")
+        # a buffer that wrapped (full) holds its oldest transition at ptr
+        order = np.roll(np.arange(size), -ptr) if size == int(state["capacity"]) else None
+        fields = {}
+        for name in FIELDS:
+            arr = np.asarray(state[name], np.float32)
+            fields[name] = arr if order is None else arr[order]
+        self.add_batch(
+            fields["obs"], fields["action"], fields["reward"], fields["next_obs"], fields["done"]
+        )
+        return min(size, self.capacity)
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict` output into a buffer of the same capacity and shapes."""
         if int(state["capacity"]) != self.capacity:

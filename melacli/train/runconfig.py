@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from melacli.config import StrictModel, build_config
 from melacli.env.config import EnvConfig
@@ -87,6 +87,23 @@ class CotrainConfig(StrictModel):
         description="continue this gated policy (run folder, policy file or shipped name such "
         "as mela) instead of building one from the stage-1 experts; --init overrides it",
     )
+    init_carry: list[Literal["critics", "temperature", "replay"]] = Field(
+        default_factory=list,
+        description="with init a run folder (its checkpoint.pt): the learner state to carry "
+        "over instead of starting it fresh: critics (twin Q, targets and their Adam state), "
+        "temperature (log alpha and its Adam state; sac.init_alpha is then unused), replay "
+        "(its transitions, oldest first, the newest that fit the new buffer); [] (default): "
+        "fresh critics, sac.init_alpha, an empty buffer",
+    )
+
+    @field_validator("init_carry")
+    @classmethod
+    def _unique_carry(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v):
+            raise ValueError(
+                f"names a part twice: {v}; list each of critics, temperature, replay once"
+            )
+        return v
 
 
 def stage_task(stage: str) -> str:

@@ -379,6 +379,21 @@ class SAC:
             "prior": None if self.prior is None else self.prior.state_dict(),
         }
 
+    def carry(self, state: dict[str, Any], parts: list[str]) -> None:
+        """Take ``parts`` of another run's :meth:`state_dict` (same critic shape): critics (the
+        twin Q, its targets and their Adam state) and/or temperature (log alpha and its Adam
+        state). The actor, its optimiser, the update count and the RNGs stay this learner's."""
+        if "critics" in parts:
+            self.critic.load_state_dict(state["critic"])
+            self.critic_target.load_state_dict(state["critic_target"])
+            self.critic_opt.load_state_dict(
+                stack_legacy_critic_opt_state(state["critic_opt"], self.critic.n_layers)
+            )
+        if "temperature" in parts:
+            self.alpha_opt.load_state_dict(state["alpha_opt"])
+            with torch.no_grad():
+                self.log_alpha.copy_(state["log_alpha"])
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict` output (same architecture and config)."""
         self.actor.load_state_dict(state["actor"])

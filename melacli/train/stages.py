@@ -269,9 +269,47 @@ def cotrain(
         actor, meta = continued_actor(cfg, init)
     else:
         actor, meta = cotrain_actor(cfg, fall_recovery, trotting)
+    carried = _carried_state(cfg, init)
     run_dir = _make_dir(out, runs_root, f"cotrain-{cfg.architecture}")
     trainer = Trainer(cfg, actor, run_dir, "cotrain", "cotrain", device=device, extra_meta=meta)
+    if carried is not None:
+        try:
+            trainer.meta["init"]["carried"] = trainer.carry(carried, list(cfg.init_carry))
+        except (RuntimeError, ValueError, KeyError) as e:
+            trainer.close()
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise MelaError(
+                f"init_carry: {init}'s learner state does not fit this co-training ({first}); "
+                f"use the same sac.critic_hidden or drop init_carry"
+            ) from None
     return trainer.run(report=report)
+
+
+def _carried_state(cfg: CotrainConfig, init: Path | None) -> dict[str, Any] | None:
+    """The checkpoint whose learner state ``cfg.init_carry`` carries over, or None."""
+    if not cfg.init_carry:
+        return None
+    if init is None:
+        raise MelaError(
+            "init_carry: carries a run's learner state but no --init run is given; "
+            "pass --init RUN (a run folder) or drop init_carry"
+        )
+    if not (Path(init) / "checkpoint.pt").is_file():
+        raise MelaError(
+            f"init_carry: {init} is not a run folder with a checkpoint.pt; give --init the run "
+            f"folder (not a policy file or a shipped name) or drop init_carry"
+        )
+    try:
+        state = load_checkpoint(Path(init))
+    except MelaError as e:
+        raise MelaError(str(e).replace("--resume:", "init_carry:", 1)) from None
+    meta = read_json(Path(init) / "meta.json") if (Path(init) / "meta.json").exists() else {}
+    if meta.get("kind") != "cotrain":
+        raise MelaError(
+            f"init_carry: {init} is a '{meta.get('kind')}' run; its critics see another task, "
+            f"carry a co-training run's state or drop init_carry"
+        )
+    return state
 
 
 @owns_run_folder

@@ -207,6 +207,18 @@ class Trainer:
         torch.set_rng_state(s["torch_rng"])
         return obs
 
+    def carry(self, state: dict[str, Any], parts: list[str]) -> dict[str, Any]:
+        """Start from ``parts`` of another run's checkpoint (:meth:`state_dict` output):
+        critics and temperature go to the learner (:meth:`SAC.carry`), replay fills the empty
+        buffer with that run's transitions. Returns what was carried, for the run's meta."""
+        self.sac.carry(state["sac"], parts)
+        out: dict[str, Any] = {"parts": list(parts), "from_samples": int(state["samples"])}
+        if "temperature" in parts:
+            out["alpha"] = float(self.sac.alpha)
+        if "replay" in parts:
+            out["replay_transitions"] = self.replay.extend_from_state(state["replay"])
+        return out
+
     def _load_replay(self, rep: dict[str, Any]) -> None:
         """Restore the replay buffer, also when ``train.total_samples`` changed since the
         checkpoint (the capacity is ``min(buffer_size, total_samples)``): a buffer that never
