@@ -621,8 +621,11 @@ def test_cotrain_init_carry_needs_a_cotrain_run_folder(tmp_path: Path) -> None:
         )
         cotrain(cfg, fall, trot, tmp_path, tmp_path / "c")
     assert not (tmp_path / "c").exists()  # the failed run's folder is removed
-    with pytest.raises(MelaError, match="init_carry"):
+    assert tiny_cfg("cotrain", "init_carry=critics,replay").init_carry == ("critics", "replay")
+    with pytest.raises(MelaError, match="init_carry: names a part twice"):
         tiny_cfg("cotrain", 'init_carry=["replay","replay"]')
+    with pytest.raises(MelaError, match="init_carry.0: Input should be 'critics'"):
+        tiny_cfg("cotrain", "init_carry=critic")
 
 
 @pytest.mark.parametrize("arch", ["mela", "moe"])

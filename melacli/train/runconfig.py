@@ -87,18 +87,26 @@ class CotrainConfig(StrictModel):
         description="continue this gated policy (run folder, policy file or shipped name such "
         "as mela) instead of building one from the stage-1 experts; --init overrides it",
     )
-    init_carry: list[Literal["critics", "temperature", "replay"]] = Field(
-        default_factory=list,
+    init_carry: tuple[Literal["critics", "temperature", "replay"], ...] = Field(
+        (),
         description="with init a run folder (its checkpoint.pt): the learner state to carry "
         "over instead of starting it fresh: critics (twin Q, targets and their Adam state), "
         "temperature (log alpha and its Adam state; sac.init_alpha is then unused), replay "
         "(its transitions, oldest first, the newest that fit the new buffer); [] (default): "
-        "fresh critics, sac.init_alpha, an empty buffer",
+        "fresh critics, sac.init_alpha, an empty buffer; e.g. --set init_carry=critics,temperature",
     )
+
+    @field_validator("init_carry", mode="before")
+    @classmethod
+    def _split_carry(cls, v: object) -> object:
+        """``--set init_carry=critics,replay`` or ``=[critics,replay]``: a list."""
+        if isinstance(v, str):
+            return [f.strip().strip("'\"") for f in v.strip("[]").split(",") if f.strip()]
+        return v
 
     @field_validator("init_carry")
     @classmethod
-    def _unique_carry(cls, v: list[str]) -> list[str]:
+    def _unique_carry(cls, v: tuple[str, ...]) -> tuple[str, ...]:
         if len(set(v)) != len(v):
             raise ValueError(
                 f"names a part twice: {v}; list each of critics, temperature, replay once"
