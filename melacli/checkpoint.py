@@ -317,20 +317,21 @@ def load_policy(path: str | Path, expect_arch: str | None = None) -> tuple[torch
     return actor, blob
 
 
-def load_checkpoint(run: Path) -> dict[str, Any]:
-    """The full training state of a run folder (for ``--resume``)."""
+def load_checkpoint(run: Path, what: str = "--resume") -> dict[str, Any]:
+    """The full training state of a run folder (for ``--resume``; ``what`` names the option
+    or field in the errors)."""
     f = Path(run) / "checkpoint.pt"
     if not Path(run).is_dir():
-        raise MelaError(f"--resume: {run} is not a run folder")
+        raise MelaError(f"{what}: {run} is not a run folder")
     if not f.exists():
-        raise MelaError(f"--resume: {run} has no checkpoint.pt to resume from")
+        raise MelaError(f"{what}: {run} has no checkpoint.pt to resume from")
     try:
         blob = _torch_load(f)
     except MelaError as e:
-        raise MelaError(f"--resume: {e}") from None
+        raise MelaError(f"{what}: {e}") from None
     if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
         kind = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
-        raise MelaError(f"--resume: {f}: is not a mela checkpoint (found {kind!r})")
+        raise MelaError(f"{what}: {f}: is not a mela checkpoint (found {kind!r})")
     return blob
 
 

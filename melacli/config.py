@@ -77,6 +77,14 @@ def format_validation_error(err: ValidationError, prefix: str = "") -> str:
     return "\n".join(lines)
 
 
+def split_names(v: object) -> object:
+    """A ``--set`` list of names as a list: ``a,b`` or ``[a,b]`` (quotes stripped); anything
+    else (a parsed list, a tuple) as it is. For ``mode="before"`` field validators."""
+    if isinstance(v, str):
+        return [f.strip().strip("'\"") for f in v.strip("[]").split(",") if f.strip()]
+    return v
+
+
 def parse_override(item: str) -> tuple[list[str], Any]:
     """Parse ``a.b.c=value`` into (["a", "b", "c"], value); value as TOML, else a string."""
     if "=" not in item:

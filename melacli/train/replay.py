@@ -141,16 +141,13 @@ class ReplayBuffer:
         newest ``capacity`` of them are kept); this buffer's RNG is untouched. Returns how many
         transitions this buffer holds from it."""
         size, ptr = int(state["size"]), int(state["ptr"])
-        for name in FIELDS:
-            arr = state[name]
-            width = self.data[name].shape[1:]
-            if tuple(arr.shape[1:]) != width or arr.shape[0] != size:
-                raise ValueError(f"replay field {name}: shape {tuple(arr.shape)} does not fit")
         # a buffer that wrapped (full) holds its oldest transition at ptr
         order = np.roll(np.arange(size), -ptr) if size == int(state["capacity"]) else None
         fields = {}
         for name in FIELDS:
             arr = np.asarray(state[name], np.float32)
+            if arr.shape[1:] != self.data[name].shape[1:] or arr.shape[0] != size:
+                raise ValueError(f"replay field {name}: shape {arr.shape} does not fit")
             fields[name] = arr if order is None else arr[order]
         self.add_batch(
             fields["obs"], fields["action"], fields["reward"], fields["next_obs"], fields["done"]

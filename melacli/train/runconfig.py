@@ -10,7 +10,7 @@ from typing import Any, Literal
 
 from pydantic import Field, field_validator
 
-from melacli.config import StrictModel, build_config
+from melacli.config import StrictModel, build_config, split_names
 from melacli.env.config import EnvConfig
 from melacli.env.tasks import default_env_config_dict
 from melacli.train.gate_init import GateInitConfig
@@ -100,9 +100,7 @@ class CotrainConfig(StrictModel):
     @classmethod
     def _split_carry(cls, v: object) -> object:
         """``--set init_carry=critics,replay`` or ``=[critics,replay]``: a list."""
-        if isinstance(v, str):
-            return [f.strip().strip("'\"") for f in v.strip("[]").split(",") if f.strip()]
-        return v
+        return split_names(v)
 
     @field_validator("init_carry")
     @classmethod

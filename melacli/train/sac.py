@@ -397,15 +397,8 @@ class SAC:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict` output (same architecture and config)."""
         self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.critic_target.load_state_dict(state["critic_target"])
         self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(
-            stack_legacy_critic_opt_state(state["critic_opt"], self.critic.n_layers)
-        )
-        self.alpha_opt.load_state_dict(state["alpha_opt"])
-        with torch.no_grad():
-            self.log_alpha.copy_(state["log_alpha"])
+        self.carry(state, ["critics", "temperature"])
         self.generator.set_state(state["generator"].cpu())
         self.act_generator.set_state(state["act_generator"].cpu())
         self.n_updates = int(state["n_updates"])

@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from melacli.config import StrictModel
+from melacli.config import StrictModel, split_names
 from melacli.env import layout
 
 Hidden = tuple[Annotated[int, Field(ge=1, le=16384)], ...]
@@ -152,9 +152,7 @@ class SACConfig(StrictModel):
     @classmethod
     def _split_names(cls, v: object) -> object:
         """``--set sac.gate_obs=joint_pos,gravity`` or ``=[joint_pos,gravity]``: a list."""
-        if isinstance(v, str):
-            return [f.strip().strip("'\"") for f in v.strip("[]").split(",") if f.strip()]
-        return v
+        return split_names(v)
 
     @model_validator(mode="after")
     def _check_obs_fields(self) -> SACConfig:

@@ -299,10 +299,7 @@ def _carried_state(cfg: CotrainConfig, init: Path | None) -> dict[str, Any] | No
             f"init_carry: {init} is not a run folder with a checkpoint.pt; give --init the run "
             f"folder (not a policy file or a shipped name) or drop init_carry"
         )
-    try:
-        state = load_checkpoint(Path(init))
-    except MelaError as e:
-        raise MelaError(str(e).replace("--resume:", "init_carry:", 1)) from None
+    state = load_checkpoint(Path(init), "init_carry")
     meta = read_json(Path(init) / "meta.json") if (Path(init) / "meta.json").exists() else {}
     if meta.get("kind") != "cotrain":
         raise MelaError(
