@@ -145,6 +145,29 @@ def test_pretrain_run_folder_holds_every_artifact() -> None:
     assert blob["config"] == cfg.model_dump(mode="json")
 
 
+def test_snapshots_keep_the_policy_on_the_way_and_do_not_change_the_run(tmp_path: Path) -> None:
+    straight = shared_run("fall-recovery")
+    run = tmp_path / "snap"
+    # 150 and 300: between logs and checkpoints (every 100 and 200), so a snapshot is a step
+    # of its own; 400 is the last step
+    train_tiny("fall-recovery", run, "train.snapshot_every=150")
+    snaps = sorted((run / "snapshots").iterdir(), key=lambda p: int(p.stem.split("-")[1]))
+    assert [p.name for p in snaps] == ["policy-150.pt", "policy-300.pt"]
+    _assert_same_training_state(load_checkpoint(straight), load_checkpoint(run))
+    _assert_same_metrics(straight, run)
+    final, _ = load_policy(run)
+    weights = []
+    for p in snaps:
+        actor, blob = load_policy(p, expect_arch="expert")  # a policy file on its own
+        assert blob["meta"]["samples"] == int(p.stem.split("-")[1])
+        assert blob["meta"]["stage"] == "fall-recovery"
+        weights.append(actor.state_dict())
+    # the actor moved between the snapshots and after the last one
+    for a, b in ((weights[0], weights[1]), (weights[1], final.state_dict())):
+        assert any(not torch.equal(a[k], b[k]) for k in a)
+    assert not (shared_run("fall-recovery") / "snapshots").exists()  # off by default
+
+
 # ----------------------------------------------------------------------- checkpoint round trip
 def test_load_policy_reproduces_the_trained_actor_exactly(tmp_path: Path) -> None:
     trainer = shared_trainer("fall-recovery")

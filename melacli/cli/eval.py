@@ -130,7 +130,8 @@ def register(app: typer.Typer) -> None:
             list[str] | None,
             typer.Option(
                 help="run folder, policy.pt, exported .onnx/.npz, a shipped policy's name or "
-                "baseline; repeat it to compare policies side by side (default: the shipped "
+                "baseline; repeat it to compare policies side by side, or give a quoted "
+                "pattern such as 'runs/X/snapshots/*.pt' (default: the shipped "
                 f"{DEFAULT_POLICY} policy)"
             ),
         ] = None,
@@ -163,6 +164,7 @@ def register(app: typer.Typer) -> None:
         ensure_headless_gl()
         from rich.progress import Progress
 
+        from melacli.eval.policies import expand_policy_specs
         from melacli.eval.runner import evaluate
 
         with Progress(console=console, transient=True) as prog:
@@ -171,7 +173,7 @@ def register(app: typer.Typer) -> None:
             def update(done: int, total: int) -> None:
                 prog.update(task, completed=done, total=total)
 
-            policies = list(policy or [DEFAULT_POLICY])
+            policies = expand_policy_specs(policy or [DEFAULT_POLICY])
             ray = {"backend": backend, "address": address}
             if len(policies) > 1:
                 from melacli.eval.runner import evaluate_many
@@ -188,6 +190,10 @@ def register(app: typer.Typer) -> None:
         if len(policies) > 1:
             for name, c in comparison["scenarios"].items():
                 console.print(comparison_table(name, c))
+            for name, c in comparison["scenarios"].items():
+                p = c["policies"][c["best"][0]]
+                rate = f"{p['success_rate'] or 0.0:.0%} of {p['episodes']}"
+                console.print(f"most successful on {name} ({rate}): {', '.join(c['best'])}")
             console.print(f"wrote {cmp_path} (each policy's summary and traces beside it)")
             return
         for name, s in res.summary["scenarios"].items():

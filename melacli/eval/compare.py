@@ -4,7 +4,8 @@ Each policy is evaluated into its own sub-folder with the same seeds; :func:`com
 their ``summary.json`` entries into one ``comparison.json``: per scenario, each policy's success
 (with its Wilson interval) and the mean of each metric, and per *group* of policies (the same
 architecture and task, e.g. three MELA seeds against three MoE seeds) the mean and sample
-standard deviation across the group's members.
+standard deviation across the group's members, and the policies with the highest success
+(``best``: e.g. which of a run's snapshots to keep).
 """
 
 from __future__ import annotations
@@ -19,8 +20,11 @@ COMPARISON_FORMAT = "mela-eval-comparison"
 
 def policy_label(spec: str, taken: set[str]) -> str:
     """A short, unique, file-name-safe label of a ``--policy`` value (its last path part)."""
-    base = Path(spec.rstrip("/")).name or spec
+    path = Path(spec.rstrip("/"))
+    base = path.name or spec
     base = re.sub(r"\.(pt|onnx|npz)$", "", base)
+    if path.parent.name == "snapshots" and path.parent.parent.name:  # RUN/snapshots/policy-N.pt
+        base = f"{path.parent.parent.name}-{re.sub(r'^policy-', '', base)}"
     base = re.sub(r"[^A-Za-z0-9._-]+", "_", base) or "policy"
     label, k = base, 2
     while label in taken:
@@ -76,7 +80,9 @@ def compare(entries: list[tuple[str, dict[str, Any]]]) -> dict[str, Any]:
                 "success_rate": _mean_sd([per[m]["success_rate"] for m in members]),
                 "metrics": {k: _mean_sd([per[m]["metrics"].get(k) for m in members]) for k in keys},
             }
-        scenarios[name] = {"policies": per, "groups": pooled}
+        top = max((p["success_rate"] or 0.0) for p in per.values()) if per else 0.0
+        best = [lab for lab, p in per.items() if (p["success_rate"] or 0.0) == top]
+        scenarios[name] = {"policies": per, "groups": pooled, "best": best}
     return {
         "format": COMPARISON_FORMAT,
         "policies": {label: summary["policy"] for label, summary in entries},

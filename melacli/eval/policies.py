@@ -3,6 +3,9 @@ baseline; each as a numpy policy that masks what its training task did not obser
 
 from __future__ import annotations
 
+import glob
+import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -138,6 +141,28 @@ def load_any_policy(spec: str | Path) -> PolicyFn:
     if p.is_dir() or p.suffix == ".pt":
         return TorchPolicy(p)
     raise MelaError(f"--policy: '{spec}' has an unknown type '{p.suffix}'; give {POLICY_HELP}")
+
+
+def _natural_key(path: str) -> list[Any]:
+    """Sort key that orders digit runs by value: ``policy-25000`` before ``policy-100000``."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path)]
+
+
+def expand_policy_specs(specs: Sequence[str]) -> list[str]:
+    """The ``--policy`` values with each glob pattern (``*``, ``?``, ``[``) replaced by the
+    paths it matches in natural order, e.g. a run's ``snapshots/*.pt`` from the first
+    snapshot to the last; other values are kept as given. A pattern that matches nothing is
+    an error."""
+    out: list[str] = []
+    for spec in specs:
+        if not glob.has_magic(spec) or Path(spec).exists():
+            out.append(spec)
+            continue
+        found = sorted(glob.glob(spec), key=_natural_key)
+        if not found:
+            raise MelaError(f"--policy: the pattern '{spec}' matches no file; give {POLICY_HELP}")
+        out += found
+    return out
 
 
 def describe_policy(pol: PolicyFn) -> dict[str, Any]:

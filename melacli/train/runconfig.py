@@ -52,6 +52,13 @@ class TrainConfig(StrictModel):
     eval_every: int = Field(50_000, ge=1, description="evaluate every this many samples")
     eval_episodes: int = Field(9, ge=1, description="deterministic episodes per evaluation")
     checkpoint_every: int = Field(50_000, ge=1, description="checkpoint every this many samples")
+    snapshot_every: int = Field(
+        0,
+        ge=0,
+        description="also keep the policy every this many samples as "
+        "snapshots/policy-<samples>.pt in the run folder (0: off), to pick the best by "
+        "scenario: mela eval --policy 'RUN/snapshots/*.pt'",
+    )
     log_every: int = Field(5000, ge=1, description="write a metrics row every this many samples")
     seed: int = Field(
         0, ge=0, le=2**31 - 1, description="seed of environments, networks and replay"

@@ -248,6 +248,14 @@ class Trainer:
         atomic_torch_save(self.run_dir / "checkpoint.pt", self.state_dict(obs))
         save_policy(self.run_dir / "policy.pt", self.actor, self.meta, self.config_dict)
 
+    def snapshot(self) -> Path:
+        """Keep the current policy as ``snapshots/policy-<samples>.pt`` (``train.snapshot_every``):
+        a self-contained policy file like ``policy.pt``, its meta giving the sample count."""
+        path = self.run_dir / "snapshots" / f"policy-{self.samples}.pt"
+        path.parent.mkdir(exist_ok=True)
+        save_policy(path, self.actor, self.meta | {"samples": self.samples}, self.config_dict)
+        return path
+
     # --- learner thread ------------------------------------------------------------------------
     def _sample_batches(self, k: int) -> list[dict[str, torch.Tensor]]:
         """The batches of the next ``k`` updates, drawn now (on the calling thread): the learner
@@ -396,6 +404,8 @@ class Trainer:
         next_log = (self.samples // t.log_every + 1) * t.log_every
         next_eval = (self.samples // t.eval_every + 1) * t.eval_every
         next_ckpt = (self.samples // t.checkpoint_every + 1) * t.checkpoint_every
+        snap_every = t.snapshot_every or t.total_samples + 1  # 0: never due
+        next_snap = (self.samples // snap_every + 1) * snap_every
         start = time.perf_counter() - self.wall_s
         interval_t0, interval_s0 = time.perf_counter(), self.samples
         interrupted = False
@@ -427,7 +437,7 @@ class Trainer:
                 # step (a checkpoint stores the replay's RNG as it is before them)
                 batches = (
                     self._sample_batches(self.pending)
-                    if last or self.samples < min(next_eval, next_log, next_ckpt)
+                    if last or self.samples < min(next_eval, next_log, next_ckpt, next_snap)
                     else None
                 )
                 finished, job = self._hand_over(job, batches or [])
@@ -488,6 +498,10 @@ class Trainer:
                     self.save(obs)
                     plot_learning_curve(self.run_dir, self._title(), t.epoch_samples)
                     next_ckpt += t.checkpoint_every
+                if self.samples >= next_snap:
+                    self.snapshot()
+                    while next_snap <= self.samples:
+                        next_snap += snap_every
             if job is not None:
                 # stopped while the learner ran: let it finish, but keep the acting copy as it
                 # is (one job behind, as at every step) and save both, so that the resumed run
