@@ -216,6 +216,25 @@ def test_hillside_rises_from_its_edge_at_its_angle(deg: float, edge: float) -> N
     assert p.start_m == 0.6 and p.climb_m == 1.5
 
 
+def test_the_ground_of_the_upright_rule_is_the_lowest_under_the_trunk_or_a_foot() -> None:
+    """A trunk over a 10 cm step with its hind feet over the floor stands on the floor (a ray
+    under the trunk alone gave the step's top, and a robot trotting upright over a slab then
+    counted as not upright); wholly over the step, the step's top is the ground."""
+    from melacli.eval.rollout import _Recorder
+
+    s, p, env, _ = make("hillside", ["slope_deg=0", "edge_m=0.1", "start_m=0.45"])
+    ph, d = env.physics, env.physics.data
+    rec = _Recorder(env)
+    for x, want in [(0.55, 0.0), (2.0, 0.1), (-1.0, 0.0)]:
+        d.qpos[0], d.qpos[2] = x, 0.65  # lifted: every foot above the step
+        mujoco.mj_forward(env.model, d)
+        feet_x = ph.foot_pos()[:, 0]
+        if x == 0.55:  # the front feet and the trunk over the step, the hind feet not
+            assert rec.surface_below(env, ph.base_pos(), rec.trunk) == pytest.approx(0.1)
+            assert (feet_x[:2] > 0.45).all() and (feet_x[2:] < 0.45).all()
+        assert rec.ground_under(env, ph.base_pos()) == pytest.approx(want, abs=1e-9), x
+
+
 def test_target_following_path_straight_then_sine() -> None:
     s = get_scenario("target-following")
     p = s.params()

@@ -7,7 +7,8 @@ what the scenarios' success rules use; every threshold is a module constant.
 Definitions (``dt`` = policy period, 0.04 s):
 
 - **upright** (per row): tilt < ``UPRIGHT_TILT_DEG`` (30 deg) and trunk height above the ground
-  under it >= ``UPRIGHT_HEIGHT_FRAC`` (80 %) of the target height (0.48 m).
+  >= ``UPRIGHT_HEIGHT_FRAC`` (80 %) of the target height (0.48 m); the ground is the lowest
+  surface under the trunk or a foot, so a trunk over a slab between the feet still counts.
 - **fallen** (per row): tilt > ``FALLEN_TILT_DEG`` (60 deg) or the trunk geom touches the world.
 - **falls**: times the robot becomes *fallen* after having been *upright* (since the start or
   its last fall); starting an episode in a fall pose is not a fall.
@@ -58,8 +59,8 @@ TRACE_FIELDS: dict[str, tuple[str, str]] = {
     "base_ang_vel": ("(T, 3)", "trunk angular velocity in the body frame, rad/s"),
     "rpy": ("(T, 3)", "roll, pitch, yaw of the trunk, rad"),
     "tilt": ("(T,)", "angle between trunk z axis and world z, rad"),
-    "ground": ("(T,)", "ground height under the trunk centre (ray cast), m"),
-    "height": ("(T,)", "trunk height above the ground under it, m"),
+    "ground": ("(T,)", "ground height: the lowest surface under the trunk or a foot (rays), m"),
+    "height": ("(T,)", "trunk height above that ground, m"),
     "forward_speed": ("(T,)", "trunk velocity along the heading, m/s"),
     "yaw_rate": ("(T,)", "yaw rate about world z, rad/s"),
     "joint_pos": ("(T, 12)", "joint positions, rad, order robot.JOINT_NAMES"),
@@ -117,7 +118,7 @@ def is_upright(tilt: Any, height: Any, target_height: float) -> Any:
 
 
 def upright(tr: Trace) -> np.ndarray:
-    """(T,) bool: :func:`is_upright` with the height above the ground under the trunk."""
+    """(T,) bool: :func:`is_upright` with the trunk height above the ground (``height``)."""
     return is_upright(tr["tilt"], tr["height"], tr.target_height)
 
 

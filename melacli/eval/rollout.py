@@ -43,15 +43,24 @@ class _Recorder:
         self.trunk = env.physics.idx.trunk
         self.trunk_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, TRUNK_GEOM)
         self.robot_geoms = env.physics.idx.robot_geom_mask
+        self.foot_bodies = m.geom_bodyid[env.physics.idx.foot_geoms].tolist()
         self._down = np.array([0.0, 0.0, -1.0])
         self._gid = np.zeros(1, dtype=np.int32)
 
-    def ground_under(self, env: Any, pos: np.ndarray) -> float:
-        """Height (m) of the first non-trunk surface below the trunk centre (0 if none)."""
-        dist = mujoco.mj_ray(
-            env.model, env.physics.data, pos, self._down, None, 1, self.trunk, self._gid
-        )
+    def surface_below(self, env: Any, pos: np.ndarray, body: int) -> float:
+        """Height (m) of the first surface below ``pos`` that is not part of ``body`` (0 if
+        none), by a MuJoCo ray straight down."""
+        dist = mujoco.mj_ray(env.model, env.physics.data, pos, self._down, None, 1, body, self._gid)
         return float(pos[2] - dist) if dist >= 0 else 0.0
+
+    def ground_under(self, env: Any, pos: np.ndarray) -> float:
+        """Height (m) of the ground the robot stands on: the lowest surface below the trunk
+        centre or below a foot. On a floor it is the floor under the trunk; where the trunk
+        passes over a slab with its feet beside it, the floor the feet are on, not the slab's
+        top (which made a robot trotting upright over a slab count as not upright)."""
+        feet = env.physics.foot_pos()
+        under = [self.surface_below(env, f, b) for f, b in zip(feet, self.foot_bodies)]
+        return min(self.surface_below(env, pos, self.trunk), *under)
 
     def trunk_touches_world(self, env: Any) -> bool:
         d = env.physics.data
