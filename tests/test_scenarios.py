@@ -216,23 +216,36 @@ def test_hillside_rises_from_its_edge_at_its_angle(deg: float, edge: float) -> N
     assert p.start_m == 0.6 and p.climb_m == 1.5
 
 
-def test_the_ground_of_the_upright_rule_is_the_lowest_under_the_trunk_or_a_foot() -> None:
-    """A trunk over a 10 cm step with its hind feet over the floor stands on the floor (a ray
-    under the trunk alone gave the step's top, and a robot trotting upright over a slab then
-    counted as not upright); wholly over the step, the step's top is the ground."""
+def test_the_ground_of_the_upright_rule_is_under_the_trunk_or_the_feet_if_lower() -> None:
+    """A slab under the trunk between the feet: the ground is the floor the feet stand on (a
+    ray under the trunk alone gave the slab's top, and a robot trotting upright over a slab
+    then counted as not upright). On a plane (a 10 deg slope) it is the plane under the trunk,
+    no lower."""
+    from melacli.env import robot
     from melacli.eval.rollout import _Recorder
+    from melacli.eval.scenarios.base import WORLD
 
-    s, p, env, _ = make("hillside", ["slope_deg=0", "edge_m=0.1", "start_m=0.45"])
+    s = get_scenario("flat")
+    p = s.params([])
+    spec = mujoco.MjSpec.from_file(str(robot.scene_path()))
+    spec.worldbody.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.1, 0.1, 0.075], pos=[0, 0, 0.075], **WORLD
+    )
+    env = LocomotionEnv(s.task, s.env_config(p), model=spec.compile())
+    env.reset(seed=0, options=s.reset_options(p, 0))
+    rec, ph = _Recorder(env), env.physics
+    assert (np.abs(ph.foot_pos()[:, 0]) > 0.1).all()  # every foot beside the slab
+    assert rec.surface_below(env, ph.base_pos(), rec.trunk) == pytest.approx(0.15)
+    assert rec.ground_under(env, ph.base_pos()) == pytest.approx(0.0, abs=1e-9)
+
+    s, p, env, _ = make("hillside", ["slope_deg=10", "edge_m=0", "start_m=0.45"])
     ph, d = env.physics, env.physics.data
+    d.qpos[0], d.qpos[2] = 2.0, 0.9  # over the slope, every foot above it
+    mujoco.mj_forward(env.model, d)
     rec = _Recorder(env)
-    for x, want in [(0.55, 0.0), (2.0, 0.1), (-1.0, 0.0)]:
-        d.qpos[0], d.qpos[2] = x, 0.65  # lifted: every foot above the step
-        mujoco.mj_forward(env.model, d)
-        feet_x = ph.foot_pos()[:, 0]
-        if x == 0.55:  # the front feet and the trunk over the step, the hind feet not
-            assert rec.surface_below(env, ph.base_pos(), rec.trunk) == pytest.approx(0.1)
-            assert (feet_x[:2] > 0.45).all() and (feet_x[2:] < 0.45).all()
-        assert rec.ground_under(env, ph.base_pos()) == pytest.approx(want, abs=1e-9), x
+    plane = (2.0 - 0.45) * math.tan(math.radians(10))
+    assert rec.surface_below(env, ph.base_pos(), rec.trunk) == pytest.approx(plane, abs=1e-6)
+    assert rec.ground_under(env, ph.base_pos()) == pytest.approx(plane, abs=0.01)
 
 
 def test_target_following_path_straight_then_sine() -> None:

@@ -7,8 +7,9 @@ what the scenarios' success rules use; every threshold is a module constant.
 Definitions (``dt`` = policy period, 0.04 s):
 
 - **upright** (per row): tilt < ``UPRIGHT_TILT_DEG`` (30 deg) and trunk height above the ground
-  >= ``UPRIGHT_HEIGHT_FRAC`` (80 %) of the target height (0.48 m); the ground is the lowest
-  surface under the trunk or a foot, so a trunk over a slab between the feet still counts.
+  >= ``UPRIGHT_HEIGHT_FRAC`` (80 %) of the target height (0.48 m); the ground is the surface
+  under the trunk or, if lower, the mean of those under the four feet (a trunk over a slab
+  between the feet still counts).
 - **fallen** (per row): tilt > ``FALLEN_TILT_DEG`` (60 deg) or the trunk geom touches the world.
 - **falls**: times the robot becomes *fallen* after having been *upright* (since the start or
   its last fall); starting an episode in a fall pose is not a fall.
@@ -59,7 +60,10 @@ TRACE_FIELDS: dict[str, tuple[str, str]] = {
     "base_ang_vel": ("(T, 3)", "trunk angular velocity in the body frame, rad/s"),
     "rpy": ("(T, 3)", "roll, pitch, yaw of the trunk, rad"),
     "tilt": ("(T,)", "angle between trunk z axis and world z, rad"),
-    "ground": ("(T,)", "ground height: the lowest surface under the trunk or a foot (rays), m"),
+    "ground": (
+        "(T,)",
+        "the surface under the trunk or the feet's mean if lower (rays), m",
+    ),
     "height": ("(T,)", "trunk height above that ground, m"),
     "forward_speed": ("(T,)", "trunk velocity along the heading, m/s"),
     "yaw_rate": ("(T,)", "yaw rate about world z, rad/s"),

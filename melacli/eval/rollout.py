@@ -54,13 +54,14 @@ class _Recorder:
         return float(pos[2] - dist) if dist >= 0 else 0.0
 
     def ground_under(self, env: Any, pos: np.ndarray) -> float:
-        """Height (m) of the ground the robot stands on: the lowest surface below the trunk
-        centre or below a foot. On a floor it is the floor under the trunk; where the trunk
-        passes over a slab with its feet beside it, the floor the feet are on, not the slab's
-        top (which made a robot trotting upright over a slab count as not upright)."""
+        """Height (m) of the ground the robot stands on: the surface below the trunk centre or,
+        where lower, the mean of the surfaces below the four feet. On a floor or a plane the
+        two agree; where the trunk passes over a slab with the feet beside it, it is the floor
+        the feet are on, not the slab's top (which made a robot trotting upright over a slab
+        count as not upright)."""
         feet = env.physics.foot_pos()
         under = [self.surface_below(env, f, b) for f, b in zip(feet, self.foot_bodies)]
-        return min(self.surface_below(env, pos, self.trunk), *under)
+        return min(self.surface_below(env, pos, self.trunk), sum(under) / len(under))
 
     def trunk_touches_world(self, env: Any) -> bool:
         d = env.physics.data
