@@ -13,6 +13,7 @@ import pytest
 from melacli.env import robot
 from melacli.env.locomotion import LocomotionEnv
 from melacli.errors import MelaError
+from melacli.eval import metrics as em
 from melacli.eval.baseline import BaselineController
 from melacli.eval.rollout import run_episode
 from melacli.eval.scenarios import SCENARIOS, get_scenario, select
@@ -214,6 +215,41 @@ def test_hillside_rises_from_its_edge_at_its_angle(deg: float, edge: float) -> N
             assert 3.0 - dist == pytest.approx(want, abs=1e-9), (x, y)
     assert env.physics.base_pos()[2] < 0.6  # on the floor, not on the slope
     assert p.start_m == 0.6 and p.climb_m == 1.5
+
+
+def test_edge_figures_time_each_pair_of_feet_onto_the_slope() -> None:
+    """Hand-made trace, 0.04 s rows, edge at x = 0.6 m: the front feet stand beyond it at
+    0.4 s (FL) and 0.48 s (FR), the hind feet at 1.2 s (HL) and 1.6 s (HR). A hind foot in
+    contact before the edge (stubbing its face) or beyond it in the air does not count."""
+    t = np.arange(1, 51) * 0.04
+    x = np.full((50, 4), 0.5)
+    c = np.zeros((50, 4), bool)
+    for j, k in enumerate((9, 11, 29, 39)):  # row k: time (k + 1) 0.04
+        x[k:, j] = 0.7
+        c[k:, j] = True
+    c[:9, 2:] = True  # hind feet on the floor, against the edge, before they are up
+    x[20, 3], c[20, 3] = 0.7, False  # HR swings over the edge at 0.84 s and comes back
+    pos = np.zeros((50, 4, 3))
+    pos[..., 0] = x
+    tr = em.Trace(data={"time": t, "foot_contact": c, "foot_pos": pos})
+    f = em.edge_figures(tr, 0.6)
+    assert f["front_on_s"] == pytest.approx(0.48)
+    assert f["hind_on_s"] == pytest.approx(1.6)
+    assert f["edge_hold_s"] == pytest.approx(1.12)
+    assert em.stood_beyond(tr, 0.6, (2,)) == pytest.approx(1.2)
+    assert math.isnan(em.stood_beyond(tr, 0.8, (0, 1)))  # never beyond 0.8 m
+    old = em.Trace(data={"time": t, "foot_contact": c})  # a trace from before foot_pos
+    assert all(math.isnan(v) for v in em.edge_figures(old, 0.6).values())
+
+
+def test_hillside_and_seesaw_report_the_edge_figures() -> None:
+    """A real episode of each records foot positions and reports the three edge figures."""
+    for name in ("hillside", "seesaw"):
+        s = get_scenario(name)
+        p = s.params(["episode_s=0.4"])
+        res = run_episode(s, p, BaselineController(), seed=0, episode=0)
+        assert res.trace["foot_pos"].shape == (10, 4, 3)
+        assert {"front_on_s", "hind_on_s", "edge_hold_s"} <= set(res.metrics), name
 
 
 def test_the_ground_of_the_upright_rule_is_under_the_trunk_or_the_feet_if_lower() -> None:

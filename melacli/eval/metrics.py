@@ -77,6 +77,7 @@ TRACE_FIELDS: dict[str, tuple[str, str]] = {
         "(T, 4)",
         "foot sole heights above the floor plane z = 0, m, order FL FR HL HR",
     ),
+    "foot_pos": ("(T, 4, 3)", "foot sphere centres in the world, m, order FL FR HL HR"),
     "body_contact": ("(T,)", "a non-foot robot geom touches the world, bool"),
     "trunk_contact": ("(T,)", "the trunk geom touches the world, bool"),
     "reward": ("(T,)", "task reward of the step, in [0, 1]"),
@@ -197,6 +198,28 @@ def ends_upright(tr: Trace, last_s: float = 1.0) -> bool:
     n = max(1, int(round(last_s / tr.dt)))
     u = upright(tr)
     return bool(len(u) >= n and u[-n:].all())
+
+
+def stood_beyond(tr: Trace, x_m: float, feet: tuple[int, ...]) -> float:
+    """Seconds until every foot of ``feet`` (indices, order FL FR HL HR) has touched the world
+    with its centre beyond ``x = x_m``: on a slope or plank whose edge lies across the path
+    at ``x_m`` (a foot stubbing the edge's face has its centre before it), the time that pair
+    of feet is up. NaN if one of them never is, or the trace has no foot positions (traces
+    written before they were recorded)."""
+    if not len(tr) or "foot_pos" not in tr.data:
+        return float("nan")
+    on = tr["foot_contact"][:, list(feet)] & (tr["foot_pos"][:, list(feet), 0] > x_m)
+    if not on.any(axis=0).all():
+        return float("nan")
+    return float(tr["time"][on.argmax(axis=0).max()])
+
+
+def edge_figures(tr: Trace, x_m: float) -> dict[str, float]:
+    """The hold-up at an edge across the path at ``x = x_m`` (the hillside's foot, the seesaw's
+    low end): ``front_on_s`` and ``hind_on_s``, the times both front and both hind feet are up
+    (:func:`stood_beyond`), and ``edge_hold_s``, the time between (NaN where either is)."""
+    front, hind = stood_beyond(tr, x_m, (0, 1)), stood_beyond(tr, x_m, (2, 3))
+    return {"front_on_s": front, "hind_on_s": hind, "edge_hold_s": hind - front}
 
 
 # --- disturbance response ---------------------------------------------------------------------

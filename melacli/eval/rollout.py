@@ -96,6 +96,7 @@ class _Recorder:
         r["torque"].append(p.joint_torque())
         r["foot_contact"].append(np.asarray(info.get("foot_contacts", np.zeros(4, bool))))
         r["foot_height"].append(p.foot_height())
+        r["foot_pos"].append(p.foot_pos())
         r["body_contact"].append(bool(info.get("body_contact", False)))
         r["trunk_contact"].append(self.trunk_touches_world(env))
         r["reward"].append(float(reward))
@@ -109,6 +110,7 @@ class _Recorder:
         shapes = {"base_pos": 3, "base_quat": 4, "base_lin_vel": 3, "base_ang_vel": 3, "rpy": 3}
         shapes |= {"joint_pos": 12, "joint_vel": 12, "action": 12, "reference": 12}
         shapes |= {"torque": 12, "foot_contact": 4, "foot_height": 4, "goal": 2}
+        shapes |= {"foot_pos": (4, 3)}
         out: dict[str, np.ndarray] = {}
         for k, v in self.rows.items():
             if k == "gate" and not v:
@@ -116,7 +118,7 @@ class _Recorder:
             dtype = bool if k in ("foot_contact", "body_contact", "trunk_contact") else np.float64
             a = np.asarray(v, dtype=dtype)
             if not v and k in shapes:
-                a = a.reshape(0, shapes[k])
+                a = a.reshape(0, *np.atleast_1d(shapes[k]))
             out[k] = a
         return out
 

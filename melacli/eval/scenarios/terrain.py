@@ -175,9 +175,11 @@ class Seesaw(LocomotionScenario):
         return p.start_m + p.length_m / 2 * math.cos(math.radians(p.max_deg))
 
     def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
-        return super().extra_metrics(tr, p) | {
-            "max_x_m": float(tr["base_pos"][:, 0].max()) if len(tr) else float("nan")
-        }
+        return (
+            super().extra_metrics(tr, p)
+            | {"max_x_m": float(tr["base_pos"][:, 0].max()) if len(tr) else float("nan")}
+            | em.edge_figures(tr, p.start_m)
+        )
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """The trotting rule (no fall, ends upright, mean forward speed >= min_speed_frac of the
@@ -226,7 +228,7 @@ class Hillside(LocomotionScenario):
     def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
         assert isinstance(p, HillsideParams)
         climb = float(tr["base_pos"][:, 0].max()) - p.start_m if len(tr) else float("nan")
-        return super().extra_metrics(tr, p) | {"climb_m": climb}
+        return super().extra_metrics(tr, p) | {"climb_m": climb} | em.edge_figures(tr, p.start_m)
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """The trotting rule (no fall, ends upright, mean forward speed >= min_speed_frac of
