@@ -113,6 +113,9 @@ CONFIGS = [
                 "slope_share": 0.5,
                 "slope_start_m": [0.5, 0.8],
             },
+            # feet against the boxes' faces and edges: the stumble term (30 deg: more of them)
+            "reward": {"foot_stumble": 0.05},
+            "stumble_deg": 30.0,
         },
     ),
     # target following's reference turning towards its (moving) goal, observed at most 1 m away

@@ -120,6 +120,9 @@ HAND: list[tuple[str, dict, float]] = [
     ("heading", {"goal_dir_body": None}, 0.0),
     ("goal_position", {"goal_xy": np.array([3.0, 4.0])}, E(-0.74 * 25.0)),
     ("goal_position", {"goal_xy": None}, 0.0),
+    ("foot_stumble", {"foot_stumbles": np.array([False, True, False, False])}, 0.75),
+    ("foot_stumble", {"foot_stumbles": np.ones(4, dtype=bool)}, 0.0),
+    ("foot_stumble", {"foot_stumbles": None}, 1.0),  # not computed: no stumble
 ]
 
 
@@ -170,8 +173,10 @@ def test_table_s4_weights_sum_to_1(task: str) -> None:
 
 
 def test_table_s4_subsets() -> None:
-    # fall recovery uses terms (i)-(vii), trotting (i)-(xii), target following all 14
-    names = list(R.TERMS)
+    # fall recovery uses terms (i)-(vii), trotting (i)-(xii), target following all 14 of
+    # table S3 (foot_stumble, ours, comes after them and is in no table S4 task)
+    names = list(R.TERMS)[:14]
+    assert list(R.TERMS)[14:] == ["foot_stumble"]
     assert list(TABLE_S4["fall-recovery"]) == names[:7]
     assert list(TABLE_S4["trotting"]) == names[:12]
     assert list(TABLE_S4["target-following"]) == names

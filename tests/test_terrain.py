@@ -215,6 +215,34 @@ def test_reward_heights_from_the_ground_under_the_robot() -> None:
     assert terms["floor", 0.08][0] < terms["ground", 0.08][0] - 0.05
 
 
+def test_a_foot_against_a_box_face_stumbles_and_one_on_top_does_not() -> None:
+    """``foot_stumble``: the box's face moved 5 mm into the standing robot's front feet makes
+    both front feet stumble (a horizontal contact normal) and the term 1 - 2/4; the robot
+    standing on the box (vertical normals) and on the floor stumbles with no foot."""
+    from melacli.env import rewards as R
+
+    cos60 = math.cos(math.radians(60.0))
+    env = _box_env("ground", None)
+    p, d = env.physics, env.physics.data
+    assert not p.foot_stumbles(cos60).any()  # on the floor
+    feet = p.foot_pos()
+    r = float(env.model.geom_size[p.idx.foot_geoms[0], 0])
+    face = float(feet[:2, 0].min()) + r - 0.005  # both front feet (FL, FR) into the face
+    d.mocap_pos[env.terrain.mocap[0]] = [face + 0.75, 0.0, 0.08 - 0.1]
+    mujoco.mj_forward(env.model, d)
+    st = p.foot_stumbles(cos60)
+    assert st.tolist() == [True, True, False, False]
+    inputs = env._reward_inputs(*p.contacts())
+    assert inputs.foot_stumbles is None  # not weighted: not computed
+    inputs.foot_stumbles = st
+    assert R.foot_stumble(inputs) == pytest.approx(0.5)
+    on_top = _box_env("ground", 0.08)
+    for _ in range(25):  # settle onto the box
+        on_top.step(np.zeros(12))
+    assert on_top.physics.foot_stumbles(cos60).tolist() == [False] * 4
+    assert on_top.physics.contacts()[0].all()  # all four feet on the box
+
+
 def test_ground_heights_by_hand_and_against_mujoco_rays() -> None:
     """A flat box's top (and the floor beside it), a pitched box's sloping face by hand, and
     random points on random boxes against ``mju_rayGeom`` cast down from above."""

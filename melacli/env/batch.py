@@ -151,10 +151,13 @@ class BatchStepper:
         # geom codes as Physics.contacts_with_trunk: -1 world, 0..3 foot, 4 robot, 5 trunk
         self._codes = [np.asarray(e.physics._geom_code, dtype=np.int64) for e in envs]
         self._contacts: list[np.ndarray] = [np.zeros((0, 2), dtype=np.int64)] * n
+        self._normal_z: list[np.ndarray] = [np.zeros(0)] * n  # contact normals' z (foot_stumble)
         # per-env constants of one config
         self.weights = dict(e0.weights)
         w = self.weights
         self._feet_needed = "foot_clearance" in w or "foot_placement" in w
+        self._stumble = "foot_stumble" in w
+        self._stumble_cos = e0._stumble_cos
         self._ground_heights = e0._ground_heights  # env.terrain.heights == "ground"
         self.period = e0.period
         self.nstep = e0.n_substeps
@@ -252,6 +255,8 @@ class BatchStepper:
             self._force[i] = v.actuator_force
             self._warn[i] = v.warnings
             self._contacts[i] = d.contact.geom
+            if self._stumble:
+                self._normal_z[i] = d.contact.frame[:, 2]
             if need_feet:
                 self._foot_xpos[i] = v.geom_xpos[feet]
                 self._foot_cvel[i] = v.cvel[fb]
@@ -285,6 +290,25 @@ class BatchStepper:
         body[r[~foot]] = True
         trunk[r[c == 5]] = True
         return feet, body, trunk
+
+    def _foot_stumbles(self) -> np.ndarray:
+        """(n, 4) bool: ``Physics.foot_stumbles`` per env (a foot's world contact whose normal
+        is more than ``env.stumble_deg`` from vertical)."""
+        n = self.n
+        out = np.zeros((n, len(self.idx.foot_geoms)), dtype=bool)
+        counts = [c.shape[0] for c in self._contacts]
+        if not any(counts):
+            return out
+        codes = np.concatenate(
+            [code[c] for code, c in zip(self._codes, self._contacts) if c.shape[0]]
+        )
+        nz = np.abs(np.concatenate([z for z in self._normal_z if z.shape[0]]))
+        rows = np.repeat(np.arange(n), counts)
+        c1, c2 = codes[:, 0], codes[:, 1]
+        c = np.where(c1 >= 0, c1, c2)
+        hit = ((c1 < 0) != (c2 < 0)) & (c < 4) & (nz < self._stumble_cos)
+        out[rows[hit], c[hit]] = True
+        return out
 
     def _desired_velocity(self, base_xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
         """(n, 3) desired base velocity in the world (m/s), ``desired_velocity`` per env."""
@@ -511,6 +535,8 @@ class BatchStepper:
             swing_height=self.cfg.gait.swing_height,
             base_xy=base_xy,
         )
+        if self._stumble:
+            s.foot_stumbles = self._foot_stumbles()
         if "yaw_velocity" in w:
             s.yaw_rate = rot["r20"] * ang_vel[:, 0] + rot["r21"] * ang_vel[:, 1]
             s.yaw_rate = s.yaw_rate + rot["r22"] * ang_vel[:, 2]

@@ -57,6 +57,7 @@ class BatchRewardInputs:
     goal_dir_body: np.ndarray | None = None  # (n, 3) unit vector base -> goal, body frame
     goal_xy: np.ndarray | None = None  # (n, 2) m
     yaw_rate_target: np.ndarray | None = None  # (n,) rad/s; None: 0 (the paper)
+    foot_stumbles: np.ndarray | None = None  # (n, 4) bool, feet against a face
 
 
 def _need(x: np.ndarray | None, name: str) -> np.ndarray:
@@ -132,6 +133,12 @@ def goal_position(s: BatchRewardInputs) -> np.ndarray:
     return phi(_need(s.goal_xy, "goal_xy"), s.base_xy, ALPHA["goal_position"])
 
 
+def foot_stumble(s: BatchRewardInputs) -> np.ndarray:
+    """Share of the four feet not stumbling."""
+    st = _need(s.foot_stumbles, "foot_stumbles")
+    return 1.0 - np.count_nonzero(st, axis=1) / st.shape[1]
+
+
 TERMS: dict[str, Callable[[BatchRewardInputs], np.ndarray]] = {
     "base_pose": base_pose,
     "base_height": base_height,
@@ -147,6 +154,7 @@ TERMS: dict[str, Callable[[BatchRewardInputs], np.ndarray]] = {
     "foot_placement": foot_placement,
     "heading": heading,
     "goal_position": goal_position,
+    "foot_stumble": foot_stumble,
 }
 """Every batched term by name (the names of ``melacli.env.rewards.TERMS``)."""
 

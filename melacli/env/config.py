@@ -32,6 +32,13 @@ class RewardWeights(StrictModel):
     foot_placement: float = Field(0.0, ge=0, description="mean foot position vs base position")
     heading: float = Field(0.0, ge=0, description="unit vector to the goal vs body x axis")
     goal_position: float = Field(0.0, ge=0, description="base position vs goal position")
+    foot_stumble: float = Field(
+        0.0,
+        ge=0,
+        description="share of feet not stumbling: a foot touching the world where the contact "
+        "normal is more than env.stumble_deg from vertical (a step's face or edge); not in "
+        "the paper (legged_gym's feet_stumble)",
+    )
 
 
 ActionMapping = Literal["stance-box", "joint-range"]
@@ -305,6 +312,13 @@ class EnvConfig(StrictModel):
     speed_limit: float = Field(13.0, gt=0, le=50, description="joint reference speed limit (rad/s)")
     episode_s: float = Field(10.0, gt=0, le=600, description="time limit of an episode (s)")
     target_height: float = Field(0.48, gt=0.1, le=0.8, description="desired trunk height (m)")
+    stumble_deg: float = Field(
+        60.0,
+        gt=0.0,
+        lt=90.0,
+        description="the foot_stumble term: a foot contact whose normal is more than this "
+        "from vertical is a stumble (deg); a 25 deg slope is not, a box's side is",
+    )
     goal_radius: float = Field(6.0, ge=0, le=50, description="goal drawn within this radius (m)")
     goal_near_share: float = Field(
         0.0,

@@ -95,6 +95,7 @@ class LocomotionEnv(gym.Env):
         self._spin_rate = float(self.cfg.gait.spin_rate) if self.spec_task.uses_goal else 0.0
         self._yaw_rate_gain = float(self.cfg.yaw_rate_gain) if self.spec_task.uses_goal else 0.0
         self.weights = {k: v for k, v in self.cfg.reward.model_dump().items() if v != 0.0}
+        self._stumble_cos = math.cos(math.radians(self.cfg.stumble_deg))
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (layout.OBS_DIM,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (layout.ACT_DIM,), np.float32)
         self.render_mode = render_mode
@@ -460,6 +461,7 @@ class LocomotionEnv(gym.Env):
             goal_dir_body=goal_dir,
             goal_xy=self.goal if "goal_position" in w else None,
             yaw_rate_target=self.desired_yaw_rate() if "yaw_velocity" in w else 0.0,
+            foot_stumbles=p.foot_stumbles(self._stumble_cos) if "foot_stumble" in w else None,
         )
 
     # --- exact save / restore (resumable training) -------------------------------------------

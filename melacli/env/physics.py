@@ -221,6 +221,26 @@ class Physics:
                 feet[c] = True
         return feet, body, trunk
 
+    def foot_stumbles(self, cos_max: float) -> np.ndarray:
+        """(4,) bool, order LEGS: the foot touches the world at a contact whose normal's vertical
+        component is below ``cos_max`` in size (the normal more than arccos(cos_max) from
+        vertical: the foot against a step's face or over its edge, not on a slope)."""
+        out = np.zeros(4, dtype=bool)
+        ncon = self.data.ncon
+        if ncon == 0:
+            return out
+        code = self._geom_code
+        con = self.data.contact
+        nz = np.abs(con.frame[:ncon, 2]).tolist()  # frame[:3] is the normal
+        for (g1, g2), z in zip(con.geom[:ncon].tolist(), nz):
+            c1, c2 = code[g1], code[g2]
+            if (c1 < 0) == (c2 < 0) or z >= cos_max:
+                continue
+            c = c1 if c1 >= 0 else c2
+            if c < 4:
+                out[c] = True
+        return out
+
     def is_finite(self) -> bool:
         """False if the state has NaN/inf or exploded velocities (a diverged simulation)."""
         d = self.data

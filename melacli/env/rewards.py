@@ -66,6 +66,7 @@ class RewardInputs:
     goal_dir_body: np.ndarray | None = None  # (3,) unit vector base -> goal, body frame
     goal_xy: np.ndarray | None = None  # (2,)
     yaw_rate_target: float = 0.0  # rad/s, world z (``env.yaw_rate_gain``; the paper: 0)
+    foot_stumbles: np.ndarray | None = None  # (4,) bool, feet against a face (``env.stumble_deg``)
 
 
 def base_pose(s: RewardInputs) -> float:
@@ -140,6 +141,13 @@ def goal_position(s: RewardInputs) -> float:
     return phi(s.goal_xy, s.base_xy, ALPHA["goal_position"])
 
 
+def foot_stumble(s: RewardInputs) -> float:
+    """Share of the four feet not stumbling (1: none against a step's face or edge)."""
+    if s.foot_stumbles is None:
+        return 1.0
+    return 1.0 - np.count_nonzero(s.foot_stumbles) / s.foot_stumbles.size
+
+
 TERMS: dict[str, Callable[[RewardInputs], float]] = {
     "base_pose": base_pose,
     "base_height": base_height,
@@ -155,6 +163,7 @@ TERMS: dict[str, Callable[[RewardInputs], float]] = {
     "foot_placement": foot_placement,
     "heading": heading,
     "goal_position": goal_position,
+    "foot_stumble": foot_stumble,
 }
 """Every reward term by name (the names of ``RewardWeights``)."""
 
