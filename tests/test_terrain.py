@@ -130,6 +130,37 @@ def test_slope_rises_from_its_foot_at_its_angle() -> None:
         assert lowest_point(env.physics) == pytest.approx(0.002, abs=1e-6)
 
 
+def test_uphill_goals_lie_up_the_slope_past_its_foot() -> None:
+    """slope_goal_share 1: every target-following goal of an episode with a slope lies
+    slope_goal_m past the foot straight along the slope's heading (on the slope, above its
+    edge); with the share 0 the goals of a seed are those drawn without the option."""
+    cfg = {"share": 0.0, "slope_share": 0.5, "slope_start_m": [0.8, 1.5]}
+    env = _env(**cfg, slope_goal_share=1.0, slope_goal_m=[1.0, 2.0])
+    base = _env(**cfg)
+    t = env.terrain
+    sloped = 0
+    for seed in range(12):
+        env.reset(seed=seed)
+        base.reset(seed=seed)
+        if t.slope_line is None:  # no slope this episode: the goal drawn as without the option
+            np.testing.assert_array_equal(env.goal, base.goal)
+            continue
+        sloped += 1
+        psi, start = t.slope_line
+        rel = env.goal - env.physics.base_pos()[:2]
+        along = rel @ np.array([math.cos(psi), math.sin(psi)])
+        across = rel @ np.array([-math.sin(psi), math.cos(psi)])
+        assert start + 1.0 - 1e-9 <= along <= start + 2.0 + 1e-9
+        assert abs(across) < 1e-9
+        assert t.ground(env.physics.data, env.goal[None])[0] > 0.05  # on the slope
+    assert 3 <= sloped <= 9
+    off = _env(**cfg, slope_goal_share=0.0)
+    for seed in range(4):
+        off.reset(seed=seed)
+        base.reset(seed=seed)
+        np.testing.assert_array_equal(off.goal, base.goal)
+
+
 def test_no_slope_adds_no_box_and_a_slope_keeps_the_boxes_of_a_seed() -> None:
     """slope_share 0 (the default) puts no slope box in the model; with one, its draws come
     after the boxes', so seed 5's boxes are the same (as written at 52f93d7)."""

@@ -204,6 +204,7 @@ _TERRAIN_BOUNDS: dict[str, tuple[float, float]] = {
     "slope_deg": (0.0, 30.0),
     "slope_start_m": (0.5, 10.0),
     "slope_edge_m": (0.0, 0.5),
+    "slope_goal_m": (0.0, 10.0),
 }
 
 
@@ -259,6 +260,17 @@ class TerrainConfig(StrictModel):
     )
     slope_edge_m: Range = Field(
         (0.0, 0.05), description="height of the slope's low edge above the floor (m)"
+    )
+    slope_goal_share: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="target following: share of the episodes with a slope whose goal is put "
+        "up the slope, slope_goal_m past its foot straight along its heading, instead of "
+        "anywhere within goal_radius (where few goals lie uphill past the edge); 0: none",
+    )
+    slope_goal_m: Range = Field(
+        (0.5, 3.0), description="how far past the slope's foot those goals lie (m, horizontal)"
     )
     slope_size_m: tuple[float, float, float] = Field(
         (10.0, 14.0, 0.4),

@@ -169,6 +169,18 @@ class LocomotionEnv(gym.Env):
         goal stays at the start (none)."""
         self.trot_goal_m = float(distance_m) if self._trotting else 0.0
 
+    def _uphill_goal(self, rng: np.random.Generator) -> np.ndarray | None:
+        """(2,) a goal up this episode's slope (``env.terrain.slope_goal_share``), or None: no
+        slope out, the share 0 (no draw, so the goals of a seed stay) or not drawn."""
+        t = self.terrain
+        if t is None or t.slope_line is None or t.cfg.slope_goal_share <= 0:
+            return None
+        if rng.random() >= t.cfg.slope_goal_share:
+            return None
+        psi, start = t.slope_line
+        r = start + rng.uniform(*t.cfg.slope_goal_m)
+        return self.physics.base_pos()[:2] + r * np.array([math.cos(psi), math.sin(psi)])
+
     def _place_trot_goal(self) -> None:
         """The trotting goal: ``trot_goal_m`` ahead of the base along the desired heading."""
         h = self.yaw0 if self._trot_initial_heading else self.physics.yaw()
@@ -287,6 +299,8 @@ class LocomotionEnv(gym.Env):
         self.filter.reset(self.physics.joint_reference())
         if "goal" in opts:
             self.goal = np.asarray(opts["goal"], dtype=np.float64)
+        elif self.spec_task.uses_goal and (uphill := self._uphill_goal(rng)) is not None:
+            self.goal = uphill
         elif self.spec_task.uses_goal:
             share = self.cfg.goal_near_share
             if share > 0 and rng.random() < share:

@@ -149,6 +149,9 @@ class Terrain:
         self.cfg = cfg
         self.ids, self.mocap = ids
         self.half = model.geom_size[self.ids].copy()  # (n, 3) m
+        self.slope_line: tuple[float, float] | None = None
+        """This episode's slope as (heading of its rise, rad; its foot's distance from the
+        start, m), None when no slope is out (set by :meth:`reset`)."""
 
     def reset(self, data: mujoco.MjData, parent: np.random.Generator) -> bool:
         """Place (or park) every box in ``data`` for a new episode (a generator seeded from
@@ -156,6 +159,7 @@ class Terrain:
         whether this episode has boxes or a slope. Call after ``mj_resetData``."""
         c = self.cfg
         rng = np.random.default_rng(int(parent.integers(2**63)))
+        self.slope_line = None
         on = bool(rng.random() < c.share)
         if on:
             self._place_boxes(data, rng)
@@ -206,10 +210,12 @@ class Terrain:
         theta = math.radians(rng.uniform(*c.slope_deg))
         psi = rng.uniform(-math.pi, math.pi)
         start, edge = rng.uniform(*c.slope_start_m), rng.uniform(*c.slope_edge_m)
+        self.slope_line = None
         if not on:
             data.mocap_pos[k] = [0.0, 0.0, PARK_Z]
             data.mocap_quat[k] = [1.0, 0.0, 0.0, 0.0]
             return False
+        self.slope_line = (psi, start)
         length, _, thick = c.slope_size_m
         data.mocap_pos[k], data.mocap_quat[k] = slope_pose(start, edge, theta, psi, length, thick)
         return True
