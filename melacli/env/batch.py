@@ -267,16 +267,18 @@ class BatchStepper:
             self._goal_vel[i] = env.goal_vel
 
     # --- the batch computation -----------------------------------------------------------------
-    def _contact_flags(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _contact_flags(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """Foot contacts (n, 4), non-foot robot contact (n,) and trunk contact (n,), bool, as
-        ``Physics.contacts_with_trunk`` per env."""
+        ``Physics.contacts_with_trunk`` per env, and the feet stumbling (n, 4) bool as
+        ``Physics.foot_stumbles`` when the foot_stumble term is weighted (else None)."""
         n = self.n
         feet = np.zeros((n, len(self.idx.foot_geoms)), dtype=bool)
         body = np.zeros(n, dtype=bool)
         trunk = np.zeros(n, dtype=bool)
+        stumbles = np.zeros_like(feet) if self._stumble else None
         counts = [c.shape[0] for c in self._contacts]
         if not any(counts):
-            return feet, body, trunk
+            return feet, body, trunk, stumbles
         codes = np.concatenate(
             [code[c] for code, c in zip(self._codes, self._contacts) if c.shape[0]]
         )
@@ -289,26 +291,11 @@ class BatchStepper:
         feet[r[foot], c[foot]] = True
         body[r[~foot]] = True
         trunk[r[c == 5]] = True
-        return feet, body, trunk
-
-    def _foot_stumbles(self) -> np.ndarray:
-        """(n, 4) bool: ``Physics.foot_stumbles`` per env (a foot's world contact whose normal
-        is more than ``env.stumble_deg`` from vertical)."""
-        n = self.n
-        out = np.zeros((n, len(self.idx.foot_geoms)), dtype=bool)
-        counts = [c.shape[0] for c in self._contacts]
-        if not any(counts):
-            return out
-        codes = np.concatenate(
-            [code[c] for code, c in zip(self._codes, self._contacts) if c.shape[0]]
-        )
-        nz = np.abs(np.concatenate([z for z in self._normal_z if z.shape[0]]))
-        rows = np.repeat(np.arange(n), counts)
-        c1, c2 = codes[:, 0], codes[:, 1]
-        c = np.where(c1 >= 0, c1, c2)
-        hit = ((c1 < 0) != (c2 < 0)) & (c < 4) & (nz < self._stumble_cos)
-        out[rows[hit], c[hit]] = True
-        return out
+        if stumbles is not None:
+            nz = np.abs(np.concatenate([z for z in self._normal_z if z.shape[0]]))[cross]
+            hit = foot & (nz < self._stumble_cos)
+            stumbles[r[hit], c[hit]] = True
+        return feet, body, trunk, stumbles
 
     def _desired_velocity(self, base_xy: np.ndarray, yaw: np.ndarray) -> np.ndarray:
         """(n, 3) desired base velocity in the world (m/s), ``desired_velocity`` per env."""
@@ -435,10 +422,11 @@ class BatchStepper:
         obs = self._observation(
             joint_pos, gravity, ang_vel, lin_world, base_xy, yaw, phase, vel_yaw
         )
-        feet, body, trunk = self._contact_flags()
+        feet, body, trunk, stumbles = self._contact_flags()
         inputs = self._reward_inputs(
             rot, gravity, base, lin_world, ang_vel, joint_pos, feet, body, yaw, phase, want
         )
+        inputs.foot_stumbles = stumbles
         reward, terms = BR.compute(inputs, self.weights)
         terminated = self._terminations(body, trunk, quat)
         truncated = (self._steps >= self.max_steps) & ~terminated
@@ -535,8 +523,6 @@ class BatchStepper:
             swing_height=self.cfg.gait.swing_height,
             base_xy=base_xy,
         )
-        if self._stumble:
-            s.foot_stumbles = self._foot_stumbles()
         if "yaw_velocity" in w:
             s.yaw_rate = rot["r20"] * ang_vel[:, 0] + rot["r21"] * ang_vel[:, 1]
             s.yaw_rate = s.yaw_rate + rot["r22"] * ang_vel[:, 2]

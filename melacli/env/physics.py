@@ -200,20 +200,23 @@ class Physics:
         feet, body, _ = self.contacts_with_trunk()
         return feet, body
 
+    def _world_contacts(self) -> list[tuple[int, int]]:
+        """(contact index, robot geom code) of every robot-world contact; the code is 0..3 for a
+        foot (order LEGS), 4 for another robot geom, 5 for a trunk geom."""
+        code = self._geom_code
+        out = []
+        for i, (g1, g2) in enumerate(self.data.contact.geom[: self.data.ncon].tolist()):
+            c1, c2 = code[g1], code[g2]
+            if (c1 < 0) != (c2 < 0):  # not world-world or robot-robot
+                out.append((i, c1 if c1 >= 0 else c2))
+        return out
+
     def contacts_with_trunk(self) -> tuple[np.ndarray, bool, bool]:
         """Foot contacts (4,) bool, whether any non-foot robot geom touches the world, and
         whether a trunk geom does."""
         feet = np.zeros(4, dtype=bool)
-        ncon = self.data.ncon
-        if ncon == 0:
-            return feet, False, False
-        code = self._geom_code
         body = trunk = False
-        for g1, g2 in self.data.contact.geom[:ncon].tolist():
-            c1, c2 = code[g1], code[g2]
-            if (c1 < 0) == (c2 < 0):  # world-world or robot-robot
-                continue
-            c = c1 if c1 >= 0 else c2
+        for _, c in self._world_contacts():
             if c >= 4:
                 body = True
                 trunk = trunk or c == 5
@@ -226,18 +229,9 @@ class Physics:
         component is below ``cos_max`` in size (the normal more than arccos(cos_max) from
         vertical: the foot against a step's face or over its edge, not on a slope)."""
         out = np.zeros(4, dtype=bool)
-        ncon = self.data.ncon
-        if ncon == 0:
-            return out
-        code = self._geom_code
-        con = self.data.contact
-        nz = np.abs(con.frame[:ncon, 2]).tolist()  # frame[:3] is the normal
-        for (g1, g2), z in zip(con.geom[:ncon].tolist(), nz):
-            c1, c2 = code[g1], code[g2]
-            if (c1 < 0) == (c2 < 0) or z >= cos_max:
-                continue
-            c = c1 if c1 >= 0 else c2
-            if c < 4:
+        nz = self.data.contact.frame[:, 2]  # frame[:3] is the normal
+        for i, c in self._world_contacts():
+            if c < 4 and abs(nz[i]) < cos_max:
                 out[c] = True
         return out
 

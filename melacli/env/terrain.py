@@ -210,7 +210,6 @@ class Terrain:
         theta = math.radians(rng.uniform(*c.slope_deg))
         psi = rng.uniform(-math.pi, math.pi)
         start, edge = rng.uniform(*c.slope_start_m), rng.uniform(*c.slope_edge_m)
-        self.slope_line = None
         if not on:
             data.mocap_pos[k] = [0.0, 0.0, PARK_Z]
             data.mocap_quat[k] = [1.0, 0.0, 0.0, 0.0]
