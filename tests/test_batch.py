@@ -113,8 +113,9 @@ CONFIGS = [
                 "slope_share": 0.5,
                 "slope_start_m": [0.5, 0.8],
             },
-            # feet against the boxes' faces and edges: the stumble term (30 deg: more of them)
-            "reward": {"foot_stumble": 0.05},
+            # feet against the boxes' faces and edges: the stumble term (30 deg: more of them),
+            # and feet sliding over the edges: the slip term
+            "reward": {"foot_stumble": 0.05, "foot_slip": 0.05},
             "stumble_deg": 30.0,
         },
     ),

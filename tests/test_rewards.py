@@ -123,6 +123,20 @@ HAND: list[tuple[str, dict, float]] = [
     ("foot_stumble", {"foot_stumbles": np.array([False, True, False, False])}, 0.75),
     ("foot_stumble", {"foot_stumbles": np.ones(4, dtype=bool)}, 0.0),
     ("foot_stumble", {"foot_stumbles": None}, 1.0),  # not computed: no stumble
+    (
+        # the feet on the ground slide (0.1, 0) and (0, 0.2) m/s; the swinging ones do not count
+        "foot_slip",
+        {
+            "foot_contacts": np.array([True, True, False, False]),
+            "foot_vel": np.array([[0.1, 0.0], [0.0, 0.2], [1.0, 0.0], [0.0, -2.0]]),
+        },
+        E(-18.42 * 0.05),
+    ),
+    (
+        "foot_slip",
+        {"foot_contacts": np.zeros(4, dtype=bool), "foot_vel": np.ones((4, 2))},
+        1.0,
+    ),
 ]
 
 
@@ -174,9 +188,9 @@ def test_table_s4_weights_sum_to_1(task: str) -> None:
 
 def test_table_s4_subsets() -> None:
     # fall recovery uses terms (i)-(vii), trotting (i)-(xii), target following all 14 of
-    # table S3 (foot_stumble, ours, comes after them and is in no table S4 task)
+    # table S3 (foot_stumble and foot_slip, ours, come after them and are in no table S4 task)
     names = list(R.TERMS)[:14]
-    assert list(R.TERMS)[14:] == ["foot_stumble"]
+    assert list(R.TERMS)[14:] == ["foot_stumble", "foot_slip"]
     assert list(TABLE_S4["fall-recovery"]) == names[:7]
     assert list(TABLE_S4["trotting"]) == names[:12]
     assert list(TABLE_S4["target-following"]) == names

@@ -155,7 +155,7 @@ class BatchStepper:
         # per-env constants of one config
         self.weights = dict(e0.weights)
         w = self.weights
-        self._feet_needed = "foot_clearance" in w or "foot_placement" in w
+        self._feet_needed = any(k in w for k in ("foot_clearance", "foot_placement", "foot_slip"))
         self._stumble = "foot_stumble" in w
         self._stumble_cos = e0._stumble_cos
         self._ground_heights = e0._ground_heights  # env.terrain.heights == "ground"
@@ -534,6 +534,7 @@ class BatchStepper:
             s.foot_height = self._foot_xpos[:, :, 2] - self._foot_radius
             if ground is not None:
                 s.foot_height = s.foot_height - ground[:, 1:]
+        if clearance or "foot_slip" in w:
             s.foot_vel = self._foot_vel()
         if "foot_placement" in w:
             s.foot_xy = self._foot_xpos[:, :, :2]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from melacli.env.rewards import ALPHA
+from melacli.env.rewards import ALPHA, SLIP_ALPHA
 
 _DOWN = np.array([0.0, 0.0, -1.0])
 _FORWARD = np.array([1.0, 0.0, 0.0])
@@ -139,6 +139,12 @@ def foot_stumble(s: BatchRewardInputs) -> np.ndarray:
     return 1.0 - np.count_nonzero(st, axis=1) / st.shape[1]
 
 
+def foot_slip(s: BatchRewardInputs) -> np.ndarray:
+    """phi(horizontal velocities of the feet touching the ground, 0)."""
+    slide = _need(s.foot_vel, "foot_vel") * s.foot_contacts[:, :, None]
+    return phi(slide, 0.0, SLIP_ALPHA)
+
+
 TERMS: dict[str, Callable[[BatchRewardInputs], np.ndarray]] = {
     "base_pose": base_pose,
     "base_height": base_height,
@@ -155,6 +161,7 @@ TERMS: dict[str, Callable[[BatchRewardInputs], np.ndarray]] = {
     "heading": heading,
     "goal_position": goal_position,
     "foot_stumble": foot_stumble,
+    "foot_slip": foot_slip,
 }
 """Every batched term by name (the names of ``melacli.env.rewards.TERMS``)."""
 

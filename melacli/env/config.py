@@ -39,6 +39,13 @@ class RewardWeights(StrictModel):
         "normal is more than env.stumble_deg from vertical (a step's face or edge); not in "
         "the paper (legged_gym's feet_stumble)",
     )
+    foot_slip: float = Field(
+        0.0,
+        ge=0,
+        description="phi of the horizontal velocities of the feet touching the ground, 0: feet "
+        "that do not slide in stance (on ice, over a step's edge); not in the paper (IsaacLab's "
+        "feet_slide)",
+    )
 
 
 ActionMapping = Literal["stance-box", "joint-range"]

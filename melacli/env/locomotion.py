@@ -465,7 +465,7 @@ class LocomotionEnv(gym.Env):
             body_contact=body,
             yaw_rate=p.yaw_rate_world() if "yaw_velocity" in w else 0.0,
             foot_height=foot_height,
-            foot_vel=p.foot_vel_world() if clearance else _ZERO42,
+            foot_vel=p.foot_vel_world() if clearance or "foot_slip" in w else _ZERO42,
             base_xy=base[:2],
             foot_xy=p.foot_pos()[:, :2] if placement else _ZERO42,
             target_height=self.cfg.target_height,

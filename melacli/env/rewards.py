@@ -27,6 +27,10 @@ ALPHA = {
     "foot_placement": -18.42,
 }
 
+SLIP_ALPHA = ALPHA["base_velocity"]
+"""The width of ``foot_slip`` (ours, not in table S3): base velocity's, so 0.2 m/s of slip
+under one foot gives 0.48."""
+
 
 _DOWN = np.array([0.0, 0.0, -1.0])
 _FORWARD = np.array([1.0, 0.0, 0.0])
@@ -148,6 +152,13 @@ def foot_stumble(s: RewardInputs) -> float:
     return 1.0 - np.count_nonzero(s.foot_stumbles) / s.foot_stumbles.size
 
 
+def foot_slip(s: RewardInputs) -> float:
+    """phi(horizontal velocities of the feet touching the ground, 0): 1 when no foot in
+    contact slides (not in the paper; IsaacLab's feet_slide)."""
+    slide = s.foot_vel * s.foot_contacts[:, None]
+    return phi(slide, 0.0, SLIP_ALPHA)
+
+
 TERMS: dict[str, Callable[[RewardInputs], float]] = {
     "base_pose": base_pose,
     "base_height": base_height,
@@ -164,6 +175,7 @@ TERMS: dict[str, Callable[[RewardInputs], float]] = {
     "heading": heading,
     "goal_position": goal_position,
     "foot_stumble": foot_stumble,
+    "foot_slip": foot_slip,
 }
 """Every reward term by name (the names of ``RewardWeights``)."""
 
