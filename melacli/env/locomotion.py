@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from melacli.config import deep_merge
-from melacli.env import layout, poses, robot, steering
+from melacli.env import goals, layout, poses, robot, steering
 from melacli.env import rewards as R
 from melacli.env.config import EnvConfig, TerrainConfig
 from melacli.env.control import ActionFilter, ActionMap, reference_rate
@@ -169,24 +169,10 @@ class LocomotionEnv(gym.Env):
         goal stays at the start (none)."""
         self.trot_goal_m = float(distance_m) if self._trotting else 0.0
 
-    def _uphill_goal(self, rng: np.random.Generator) -> np.ndarray | None:
-        """(2,) a goal up this episode's slope (``env.terrain.slope_goal_share``), or None: no
-        slope out, the share 0 (no draw, so the goals of a seed stay) or not drawn."""
-        t = self.terrain
-        if t is None or t.slope_line is None or t.cfg.slope_goal_share <= 0:
-            return None
-        if rng.random() >= t.cfg.slope_goal_share:
-            return None
-        psi, start = t.slope_line
-        r = start + rng.uniform(*t.cfg.slope_goal_m)
-        return self.physics.base_pos()[:2] + r * np.array([math.cos(psi), math.sin(psi)])
-
     def _place_trot_goal(self) -> None:
         """The trotting goal: ``trot_goal_m`` ahead of the base along the desired heading."""
         h = self.yaw0 if self._trot_initial_heading else self.physics.yaw()
-        base = self.physics.base_pos()
-        d = self.trot_goal_m
-        self.goal = np.array([base[0] + d * math.cos(h), base[1] + d * math.sin(h)])
+        self.goal = goals.ahead(self.physics.base_pos(), h, self.trot_goal_m)
 
     def heading_error(self) -> float:
         """The trunk's yaw minus the desired heading (rad, wrapped to [-pi, pi]): trotting's
@@ -299,25 +285,15 @@ class LocomotionEnv(gym.Env):
         self.filter.reset(self.physics.joint_reference())
         if "goal" in opts:
             self.goal = np.asarray(opts["goal"], dtype=np.float64)
-        elif self.spec_task.uses_goal and (uphill := self._uphill_goal(rng)) is not None:
-            self.goal = uphill
         elif self.spec_task.uses_goal:
-            share = self.cfg.goal_near_share
-            if share > 0 and rng.random() < share:
-                r = rng.uniform(*self.cfg.goal_near_m)
-            else:
-                r = self.cfg.goal_radius * np.sqrt(rng.random())
-            ang = rng.uniform(-np.pi, np.pi)
-            self.goal = self.physics.base_pos()[:2] + r * np.array([np.cos(ang), np.sin(ang)])
+            self.goal = goals.draw_goal(self.cfg, self.terrain, self.physics.base_pos()[:2], rng)
         elif self.trot_goal_m > 0:
             self._place_trot_goal()
         else:
             self.goal = self.physics.base_pos()[:2].copy()
         self.goal_vel = np.zeros(2)
         if self._goal_moves and "goal" not in opts:  # scenarios move their goals themselves
-            lo, hi = self.cfg.goal_motion
-            speed, ang = rng.uniform(lo, hi), rng.uniform(-np.pi, np.pi)
-            self.goal_vel = speed * np.array([np.cos(ang), np.sin(ang)])
+            self.goal_vel = goals.draw_goal_velocity(self.cfg, rng)
         self.t = 0.0
         self.steps = 0
         self._bad_qacc = self.physics.instability_count()
