@@ -3,20 +3,22 @@ folder's README with its sha256, command and code commit, matches the record, an
 
 from __future__ import annotations
 
-import hashlib
 import re
+from functools import cache
 from pathlib import Path
 
 import pytest
 
 from melacli.checkpoint import load_policy
+from melacli.policies import file_sha256
 
 FOLDER = Path(__file__).resolve().parents[1] / "benchmarks" / "checkpoints"
 ROW = re.compile(r"^\| `(?P<file>[\w.-]+\.pt)` \| (?P<sha>[0-9a-f]{12}) \| (?P<rest>.*)\|\s*$")
 
 
+@cache
 def _records() -> dict[str, tuple[str, str]]:
-    """file name -> (sha256 prefix, rest of the row), from the README's table."""
+    """file name -> (sha256 prefix, rest of the row), from the README's table (read once)."""
     out: dict[str, tuple[str, str]] = {}
     for line in (FOLDER / "README.md").read_text().splitlines():
         m = ROW.match(line)
@@ -38,7 +40,7 @@ def test_every_checkpoint_file_is_recorded_and_every_record_has_its_file() -> No
 def test_checkpoint_matches_its_record_and_loads(name: str) -> None:
     sha, rest = _records()[name]
     path = FOLDER / name
-    assert hashlib.sha256(path.read_bytes()).hexdigest()[:12] == sha
+    assert file_sha256(path)[:12] == sha
     cells = [c.strip() for c in rest.split(" | ")]
     command, commit = cells[0], cells[1]
     # the command that made it, written out or as another recorded checkpoint's (or the row
