@@ -195,6 +195,28 @@ def test_symmetric_prior_targets_the_mirror_symmetric_part_of_the_start() -> Non
         SAC(SACConfig(prior_coef=1.0, prior_symmetric=True), _mela(6), obs_dim=23)
 
 
+def test_prior_free_goal_leaves_out_states_near_the_goal() -> None:
+    """``prior_free_goal_m``: a state whose observed goal (obs[23:25], m) is within r adds 0 to
+    the batch mean; the others add what they add without the option."""
+    actor = _mela(7)
+    obs = _batch(3)["obs"].clone()
+    n = obs.shape[0]
+    obs[:, 23:25] = 0.0
+    obs[: n // 2, 23] = 0.2  # near: 0.2 m ahead
+    obs[n // 2 :, 24] = -1.5  # far: 1.5 m to the right
+    plain = SAC(SACConfig(prior_coef=1.0, autocast_bf16=False), actor)
+    free = SAC(SACConfig(prior_coef=1.0, autocast_bf16=False, prior_free_goal_m=0.5), actor)
+    with torch.no_grad():
+        mean = actor(obs)[0] + 0.1
+        per_state = (torch.tanh(mean) - torch.tanh(plain.prior(obs)[0])).pow(2).sum(-1)
+        assert float(plain._prior_loss(obs, mean)) == pytest.approx(float(per_state.mean()))
+        want = float(per_state[n // 2 :].sum() / n)
+        assert float(free._prior_loss(obs, mean)) == pytest.approx(want, rel=1e-5)
+        assert want > 0
+    with pytest.raises(ValueError, match="prior_free_goal_m"):
+        SAC(SACConfig(prior_coef=1.0, prior_free_goal_m=0.5), _mela(7), obs_dim=23)
+
+
 def test_prior_is_saved_and_restored_with_the_learner() -> None:
     actor = _mela(4)
     sac = SAC(SACConfig(prior_coef=1.0), actor)

@@ -117,6 +117,7 @@ class SAC:
         action_low: np.ndarray | None = ACTION_LOW,
         action_high: np.ndarray | None = ACTION_HIGH,
         joint_pos_slice: slice | None = layout.JOINT_POS_SLICE,
+        goal_slice: slice | None = layout.FIELDS["goal"],
     ) -> None:
         self.cfg = cfg
         self.device = resolve_device(device if device is not None else cfg.device)
@@ -171,6 +172,9 @@ class SAC:
             if (obs_dim, act_dim) != (layout.OBS_DIM, layout.ACT_DIM):
                 raise ValueError("sac.prior_symmetric needs the robot's observation and action")
             self._prior_mirror = Mirror(0.0, self.device)
+        if cfg.prior_free_goal_m > 0 and (goal_slice is None or goal_slice.stop > obs_dim):
+            raise ValueError("sac.prior_free_goal_m needs the goal in the observation")
+        self.goal_slice = goal_slice
         self.n_updates = 0
         self._update_credit = 0.0
         self._critic_params: list[torch.Tensor] = list(self.critic.parameters())
@@ -330,7 +334,9 @@ class SAC:
         """mean_b sum_j (tanh mu(s)_j - target(s)_j)^2: distance of the deterministic action
         from the initial actor's on the batch (B, act_dim), in squared action units; the
         target is tanh mu_prior(s), or with ``sac.prior_symmetric`` its mirror-symmetric part
-        (tanh mu_prior(s) + M tanh mu_prior(M s)) / 2."""
+        (tanh mu_prior(s) + M tanh mu_prior(M s)) / 2. With ``sac.prior_free_goal_m`` r > 0
+        a state whose observed goal (``goal_slice``, m) is within r counts 0 (still in the
+        batch mean, so the far states' weight is the same as without it)."""
         assert self.prior is not None
         m = self._prior_mirror
         with torch.no_grad(), self._autocast():
@@ -340,8 +346,13 @@ class SAC:
         if m is not None:
             n = obs.shape[0]
             target = 0.5 * (target[:n] + m.action(target[n:]))
-        diff = torch.tanh(mean) - target
-        return diff.pow(2).sum(-1).mean()
+        dist2 = (torch.tanh(mean) - target).pow(2).sum(-1)
+        r = self.cfg.prior_free_goal_m
+        if r > 0:
+            assert self.goal_slice is not None
+            far = obs[:, self.goal_slice].float().pow(2).sum(-1) > r * r
+            dist2 = dist2 * far
+        return dist2.mean()
 
     def _critic_only_tail(self, loss_q: torch.Tensor, q1: torch.Tensor) -> dict[str, float]:
         """End of an update during ``actor_delay``: target critics only (actor, temperature

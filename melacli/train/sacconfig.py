@@ -84,6 +84,14 @@ class SACConfig(StrictModel):
         ge=0,
         description="actor updates over which prior_coef falls linearly to 0 (0: constant)",
     )
+    prior_free_goal_m: float = Field(
+        default=0.0,
+        ge=0,
+        le=20,
+        description="the prior term leaves out the states whose observed goal lies within this "
+        "distance of the trunk (m): near the goal the wanted behaviour (stop, turn on the spot) "
+        "is not the initial policy's trot; 0: the prior term on every state",
+    )
     init_alpha: float = Field(default=0.1, gt=0, le=100, description="initial entropy temperature")
     target_entropy: float | None = Field(
         default=None, description="entropy target of the temperature loss; None = -act_dim"
