@@ -576,6 +576,13 @@ def test_yaw_velocity_term_tracks_a_turn_towards_the_goal(make_env) -> None:
     want = math.exp(ALPHA["yaw_velocity"] * (env.physics.yaw_rate_world() - target) ** 2)
     assert target > 0
     assert info["reward_terms"]["yaw_velocity"] == pytest.approx(want, rel=1e-9)
+    # ... with the width of env.yaw_rate_alpha
+    wide = make_env("target-following", yaw_rate_gain=2.0, yaw_rate_alpha=-1.0)
+    wide.reset(seed=3, options={"goal": (0.0, 3.0), "pose": "gait", "yaw": 0.0})
+    _, _, _, _, info = wide.step(np.zeros(12, np.float32))
+    err = wide.physics.yaw_rate_world() - wide.desired_yaw_rate()
+    assert info["reward_terms"]["yaw_velocity"] == pytest.approx(math.exp(-1.0 * err**2), rel=1e-9)
+    assert abs(err) > 0.5  # far enough from the target for the two widths to differ
     # off (the paper): the target is 0, and trotting never has one
     assert make_env("target-following").desired_yaw_rate() == 0.0
     trot = make_env("trotting", yaw_rate_gain=2.0)

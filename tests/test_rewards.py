@@ -90,6 +90,8 @@ HAND: list[tuple[str, dict, float]] = [
     ("foot_contact", {"foot_contacts": np.zeros(4, dtype=bool)}, 0.0),
     ("body_contact", {"body_contact": True}, 0.0),
     ("yaw_velocity", {"yaw_rate": 0.5}, E(-7.47 * 0.25)),
+    # env.yaw_rate_alpha: 0.8 rad/s short of a 1.5 rad/s target at width -1
+    ("yaw_velocity", {"yaw_rate": 0.7, "yaw_rate_target": 1.5, "yaw_rate_alpha": -1.0}, E(-0.64)),
     (
         # (h - h_hat) v per foot: FR (-0.08)(0.1, 0), HR (-0.08)(0, 0.2); mean (-0.002, -0.004)
         "foot_clearance",

@@ -526,6 +526,7 @@ class BatchStepper:
         if "yaw_velocity" in w:
             s.yaw_rate = rot["r20"] * ang_vel[:, 0] + rot["r21"] * ang_vel[:, 1]
             s.yaw_rate = s.yaw_rate + rot["r22"] * ang_vel[:, 2]
+            s.yaw_rate_alpha = self.cfg.yaw_rate_alpha
             gain = self.envs[0]._yaw_rate_gain
             if gain:
                 err, d2 = steering.bearing_error(yaw, base_xy, self._goal)

@@ -57,6 +57,7 @@ class BatchRewardInputs:
     goal_dir_body: np.ndarray | None = None  # (n, 3) unit vector base -> goal, body frame
     goal_xy: np.ndarray | None = None  # (n, 2) m
     yaw_rate_target: np.ndarray | None = None  # (n,) rad/s; None: 0 (the paper)
+    yaw_rate_alpha: float = ALPHA["yaw_velocity"]  # 1/(rad/s)^2 (``env.yaw_rate_alpha``)
     foot_stumbles: np.ndarray | None = None  # (n, 4) bool, feet against a face
 
 
@@ -98,7 +99,7 @@ def body_contact(s: BatchRewardInputs) -> np.ndarray:
 
 def yaw_velocity(s: BatchRewardInputs) -> np.ndarray:
     target = 0.0 if s.yaw_rate_target is None else s.yaw_rate_target
-    return phi(_need(s.yaw_rate, "yaw_rate"), target, ALPHA["yaw_velocity"])
+    return phi(_need(s.yaw_rate, "yaw_rate"), target, s.yaw_rate_alpha)
 
 
 def foot_clearance(s: BatchRewardInputs) -> np.ndarray:

@@ -398,6 +398,14 @@ class EnvConfig(StrictModel):
     yaw_rate_max: float = Field(
         1.5, gt=0.0, le=5.0, description="largest desired yaw rate of yaw_rate_gain (rad/s)"
     )
+    yaw_rate_alpha: float = Field(
+        -7.47,
+        lt=0.0,
+        ge=-100.0,
+        description="width alpha of the yaw-velocity term exp(alpha * (target - yaw rate)^2) "
+        "(1/(rad/s)^2; table S3: -7.47, which gives under 0.03 of the term 0.7 rad/s from its "
+        "target; -1: 0.61 there)",
+    )
     goal_motion: Range = Field(
         (0.0, 0.0),
         description="speed range of a moving goal in training (m/s): each episode draws a speed "

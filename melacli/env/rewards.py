@@ -70,6 +70,7 @@ class RewardInputs:
     goal_dir_body: np.ndarray | None = None  # (3,) unit vector base -> goal, body frame
     goal_xy: np.ndarray | None = None  # (2,)
     yaw_rate_target: float = 0.0  # rad/s, world z (``env.yaw_rate_gain``; the paper: 0)
+    yaw_rate_alpha: float = ALPHA["yaw_velocity"]  # 1/(rad/s)^2 (``env.yaw_rate_alpha``)
     foot_stumbles: np.ndarray | None = None  # (4,) bool, feet against a face (``env.stumble_deg``)
 
 
@@ -105,8 +106,8 @@ def body_contact(s: RewardInputs) -> float:
 
 def yaw_velocity(s: RewardInputs) -> float:
     """phi(yaw rate, desired yaw rate): 0 in the paper, towards the goal with
-    ``env.yaw_rate_gain``."""
-    return phi(float(s.yaw_rate), float(s.yaw_rate_target), ALPHA["yaw_velocity"])
+    ``env.yaw_rate_gain``; width ``env.yaw_rate_alpha`` (table S3's by default)."""
+    return phi(float(s.yaw_rate), float(s.yaw_rate_target), float(s.yaw_rate_alpha))
 
 
 def foot_clearance(s: RewardInputs) -> float:
