@@ -344,6 +344,26 @@ def test_steering_target_left_then_right_of_the_heading() -> None:
     assert math.degrees(bearing) == pytest.approx(-90.0, abs=1.0)
 
 
+def test_steering_right_first_mirrors_the_phases() -> None:
+    """``first=right``: the target starts 90 deg to the right and moves to the left of the
+    heading at the switch; the command's target is held at -90 deg, then +90 deg."""
+    s, p, env, state = make("steering-on-spot", ["switch_s=0.08", "first=right"])
+    assert [ph[0] for ph in p.phases()] == ["right", "left"]
+    assert np.arctan2(*env.goal[::-1]) == pytest.approx(-math.pi / 2)
+    pol = BaselineController()
+    pol.reset(env)
+    step(s, p, env, state, pol)
+    step(s, p, env, state, pol)
+    s.hook(env, env.t, p, state)
+    delta = env.goal - env.physics.base_pos()[:2]
+    bearing = math.atan2(delta[1], delta[0]) - env.physics.yaw()
+    assert math.degrees(bearing) == pytest.approx(90.0, abs=1.0)
+    c = get_scenario("steering-command")
+    q = c.params(["first=right"])
+    assert np.arctan2(*c.goal_at(None, 0.0, q, {})[::-1]) == pytest.approx(-math.pi / 2)
+    assert np.arctan2(*c.goal_at(None, 7.0, q, {})[::-1]) == pytest.approx(math.pi / 2)
+
+
 def test_steering_command_holds_the_target_beside_the_robot() -> None:
     """``steering-command``: the target stays radius_m (0.25 m) away at +90 deg of the
     heading, whatever the robot does, and at -90 deg from switch_s on."""
@@ -391,6 +411,17 @@ def test_steering_command_success_needs_a_turn_each_way() -> None:
     assert f["yaw_rate_left_rad_s"] == pytest.approx(1.0)
     assert s.success(good, p)
     assert not s.success(trace(1.0), p)
+    # the same spin mirrored, right first: the same figures with the signs and names swapped
+    q = s.params(["first=right"])
+    mirror = trace(-0.5)
+    mirror.data["rpy"] = -mirror.data["rpy"]
+    mirror.data["yaw_rate"] = -mirror.data["yaw_rate"]
+    g = s.extra_metrics(mirror, q)
+    assert g["turn_rate_right_rad_s"] == pytest.approx(-f["turn_rate_left_rad_s"], abs=1e-9)
+    assert g["turn_rate_left_rad_s"] == pytest.approx(0.5, abs=1e-6)
+    assert g["yaw_rate_right_rad_s"] == pytest.approx(-1.0)
+    assert s.success(mirror, q)
+    assert not s.success(mirror, p)  # judged left first, it turned the wrong ways
 
 
 def test_goal_reaching_puts_episode_k_at_its_bearing_and_times_the_reach() -> None:

@@ -4,7 +4,7 @@ target following and variable speed (fig. S4A, S5, note S3)."""
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -96,6 +96,17 @@ class SteeringParams(ScenarioParams):
     switch_s: float = Field(6.0, gt=0, description="target moves to the right at (s)")
     max_heading_error_deg: float = Field(30.0, gt=0, le=180, description="success threshold")
     max_drift_m: float = Field(0.75, gt=0, description="max trunk displacement (m)")
+    first: Literal["left", "right"] = Field(
+        "left",
+        description="the first phase's turn (the paper: left); right measures each turn from "
+        "the other start (standing still, or turning the other way)",
+    )
+
+    def phases(self) -> tuple[tuple[str, float, float, float], tuple[str, float, float, float]]:
+        """The two phases as (name, start s, end s, sign: +1 left, -1 right), in time order."""
+        a, b = ("left", "right") if self.first == "left" else ("right", "left")
+        sign = {"left": 1.0, "right": -1.0}
+        return (a, 0.0, self.switch_s, sign[a]), (b, self.switch_s, self.episode_s, sign[b])
 
 
 TURN_REACH = 0.9
@@ -120,7 +131,8 @@ def _turn_rate(t: np.ndarray, yaw: np.ndarray, t0: float, rows: np.ndarray, chan
 
 class SteeringOnSpot(Scenario):
     """A target ``radius_m`` away at ``angle_deg`` to the left; at ``switch_s`` it jumps to
-    ``angle_deg`` to the right of the heading the robot then has (fig. S4A, S6)."""
+    ``angle_deg`` to the right of the heading the robot then has (fig. S4A, S6). With
+    ``first=right`` the same, mirrored: right first, then left."""
 
     Params = SteeringParams
     task = "target-following"
@@ -128,44 +140,43 @@ class SteeringOnSpot(Scenario):
 
     def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
         assert isinstance(p, SteeringParams)
+        (_, _, _, s1), (_, _, _, s2) = p.phases()
         a = math.radians(p.angle_deg)
         if env is None or t < p.switch_s - 1e-9:
-            return p.radius_m * np.array([math.cos(a), math.sin(a)])
-        if "right_goal" not in state:
-            yaw = env.physics.yaw()
-            state["right_heading"] = yaw - a
+            return p.radius_m * np.array([math.cos(s1 * a), math.sin(s1 * a)])
+        if "second_goal" not in state:
+            h = env.physics.yaw() + s2 * a
             base = env.physics.base_pos()[:2]
-            state["right_goal"] = base + p.radius_m * np.array(
-                [math.cos(yaw - a), math.sin(yaw - a)]
-            )
-        return state["right_goal"]
+            state["second_goal"] = base + p.radius_m * np.array([math.cos(h), math.sin(h)])
+        return state["second_goal"]
 
     def _phase_figures(self, tr: em.Trace, p: SteeringParams) -> dict[str, float]:
-        """Per phase (left, right): the mean and peak yaw rate over the phase, the turning
-        rate (the heading change until it first reaches ``TURN_REACH`` of ``angle_deg``,
-        divided by the time it took: the "average turning velocity" of the paper's fig. S6;
-        NaN when the turn never got that far), the heading error at the end; and the drift."""
+        """Per phase (left, right, in either order): the mean and peak yaw rate over the
+        phase, the turning rate (the heading change until it first reaches ``TURN_REACH`` of
+        ``angle_deg``, divided by the time it took: the "average turning velocity" of the
+        paper's fig. S6; NaN when the turn never got that far), the heading error at the end;
+        and the drift."""
         t, yaw_rate = tr["time"], tr["yaw_rate"]
         yaw = np.unwrap(tr["rpy"][:, 2]) if len(tr) else np.zeros(0)
         out: dict[str, float] = {}
         last = 0.5
-        for name, lo, hi in (("left", 0.0, p.switch_s), ("right", p.switch_s, p.episode_s)):
+        for name, lo, hi, sign in p.phases():
             rows = (t > lo + 1e-9) & (t <= hi + 1e-9)
             end = rows & (t > hi - last)
             out[f"yaw_rate_{name}_rad_s"] = float(yaw_rate[rows].mean()) if rows.any() else 0.0
             out[f"turn_rate_{name}_rad_s"] = _turn_rate(
-                t, yaw, lo, rows, (1.0 if name == "left" else -1.0) * math.radians(p.angle_deg)
+                t, yaw, lo, rows, sign * math.radians(p.angle_deg)
             )
             peak = yaw_rate[rows]
             out[f"peak_yaw_rate_{name}_rad_s"] = (
                 float(peak[np.argmax(np.abs(peak))]) if rows.any() else 0.0
             )
-            if name == "left":
-                target = math.radians(p.angle_deg)
+            if lo == 0.0:
+                target = sign * math.radians(p.angle_deg)
             else:
                 sw = np.flatnonzero(t >= p.switch_s - 1e-9)
                 yaw_sw = tr["rpy"][sw[0] - 1, 2] if len(sw) and sw[0] > 0 else 0.0
-                target = yaw_sw - math.radians(p.angle_deg)
+                target = yaw_sw + sign * math.radians(p.angle_deg)
             err = np.abs(em.wrap_angle(tr["rpy"][end, 2] - target))
             out[f"heading_error_{name}_end_deg"] = (
                 float(np.degrees(err.mean())) if end.any() else float("nan")
@@ -181,8 +192,8 @@ class SteeringOnSpot(Scenario):
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """At the end of each phase (mean over its last 0.5 s) the heading is within
-        max_heading_error_deg (30 deg) of the target bearing (left: +angle_deg from the start;
-        right: -angle_deg from the heading at the switch), no fall, and the trunk stays within
+        max_heading_error_deg (30 deg) of the target bearing (the first turn from the start,
+        the second from the heading at the switch), no fall, and the trunk stays within
         max_drift_m (0.75 m) of its start."""
         assert isinstance(p, SteeringParams)
         f = self._phase_figures(tr, p)
@@ -200,20 +211,22 @@ class SteeringCommand(SteeringOnSpot):
     to the robot (a user command), held ``radius_m`` away at ``angle_deg`` to the left of its
     heading and, from ``switch_s``, to the right, so it never comes closer or lines up and the
     robot turns on the spot for the whole phase. The mean yaw rate of a phase is the paper's
-    "average turning velocity" (1.6 rad/s left, -1.1 right on the real robot)."""
+    "average turning velocity" (1.6 rad/s left, -1.1 right on the real robot). ``first=right``
+    mirrors it: right, then left."""
 
     def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
         assert isinstance(p, SteeringParams)
-        side = math.radians(p.angle_deg) * (1.0 if t < p.switch_s - 1e-9 else -1.0)
+        (_, _, _, s1), (_, _, _, s2) = p.phases()
+        side = math.radians(p.angle_deg) * (s1 if t < p.switch_s - 1e-9 else s2)
         if env is None:
             return p.radius_m * np.array([math.cos(side), math.sin(side)])
         h = env.physics.yaw() + side
         return env.physics.base_pos()[:2] + p.radius_m * np.array([math.cos(h), math.sin(h)])
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
-        """Each phase turns the heading by at least 0.9 x angle_deg (90 deg) its way (left,
-        then right from the heading at the switch), no fall, and the trunk stays within
-        max_drift_m (0.75 m) of its start."""
+        """Each phase turns the heading by at least 0.9 x angle_deg (90 deg) its way (the
+        first from the start, the second from the heading at the switch), no fall, and the
+        trunk stays within max_drift_m (0.75 m) of its start."""
         assert isinstance(p, SteeringParams)
         f = self._phase_figures(tr, p)
         return bool(
