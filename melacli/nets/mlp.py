@@ -119,3 +119,40 @@ def with_inputs(
             new.weight.copy_(old.weight)
             new.bias.copy_(old.bias)
     return out.to(first.weight.device)
+
+
+@torch.no_grad()
+def mirrored(expert: ExpertMLP, index: list[int]) -> ExpertMLP:
+    """The exact left/right mirror image of ``expert`` (which reads ``obs[index]``): a copy
+    that computes ``M_a pi(M_o obs)`` (:mod:`melacli.env.symmetry`), so a policy turning left
+    becomes one turning right. Its first layer's columns and its last layer's rows are
+    permuted and signed; ``index`` must be closed under the observation mirror (whole fields).
+    The mean rows take the action mirror's signs (``tanh`` is odd), the log-std rows only its
+    permutation."""
+    from melacli.env import symmetry
+
+    pos = {i: j for j, i in enumerate(index)}
+    try:
+        src = [pos[int(symmetry.OBS_PERM[i])] for i in index]
+    except KeyError as err:
+        raise ValueError(f"inputs {index} are not closed under the mirror") from err
+    obs_sign = torch.as_tensor(symmetry.OBS_SIGN[index], dtype=torch.float32)
+    act_perm = torch.as_tensor(symmetry.ACT_PERM)
+    act_sign = torch.as_tensor(symmetry.ACT_SIGN, dtype=torch.float32)
+    a = expert.act_dim
+    out = ExpertMLP(len(index), a, expert.hidden)
+    layers = list(zip(out.layers, expert.layers, strict=True))
+    for k, (new, old) in enumerate(layers):
+        assert isinstance(new, nn.Linear) and isinstance(old, nn.Linear)
+        w, b = old.weight.detach().cpu(), old.bias.detach().cpu()
+        if k == 0:  # W'[:, src_j] = W[:, j] * s_j: input j of M obs is s_j obs[OBS_PERM[j]]
+            w0 = torch.zeros_like(w)
+            w0[:, src] = w * obs_sign
+            w = w0
+        if k == len(layers) - 1:
+            rows = torch.cat([act_perm, a + act_perm])
+            sign = torch.cat([act_sign, torch.ones(a)])
+            w, b = w[rows] * sign[:, None], b[rows] * sign
+        new.weight.copy_(w)
+        new.bias.copy_(b)
+    return out.to(expert.layers[0].weight.device)
