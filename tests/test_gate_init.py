@@ -272,61 +272,6 @@ def test_steering_copies_are_fitted_to_the_turning_references(one_torch_thread) 
     assert not any(p.requires_grad for p in right.parameters())
 
 
-def test_mirrored_network_is_the_mirror_image(one_torch_thread) -> None:
-    """mirrored(net) on obs equals the action mirror of net on the mirrored obs: mean rows
-    with the signs (hip roll flips), log-std rows only permuted; inputs not closed under the
-    mirror are refused."""
-    from melacli.env import layout, symmetry
-    from melacli.nets.mlp import ExpertMLP, mirrored
-
-    torch.manual_seed(0)
-    index = layout.index_of(["joint_pos", "gravity", "ang_vel", "lin_vel", "phase", "goal"])
-    net = ExpertMLP(len(index), 12, (32, 32))
-    obs = np.random.default_rng(1).normal(size=(16, layout.OBS_DIM)).astype(np.float32)
-    with torch.no_grad():
-        got = mirrored(net, index)(torch.from_numpy(obs[:, index])).numpy()
-        ref = net(torch.from_numpy(symmetry.mirror_obs(obs)[:, index].astype(np.float32))).numpy()
-    np.testing.assert_allclose(got[:, :12], symmetry.mirror_action(ref[:, :12]), atol=1e-5)
-    np.testing.assert_allclose(got[:, 12:], ref[:, 12:][:, symmetry.ACT_PERM], atol=1e-5)
-    assert not np.allclose(got[:, :12], ref[:, :12], atol=1e-3)  # it is not the same net
-    with pytest.raises(ValueError, match="closed under the mirror"):
-        mirrored(ExpertMLP(2, 12, (8,)), [layout.FIELDS["goal"].start + 1, 0])
-
-
-def test_steer_mirror_makes_the_right_copy_the_left_ones_image(one_torch_thread) -> None:
-    """steer_mirror: only the left copy is fitted; slot N/2 + 1 holds its mirror image, so on
-    any observation the right copy's action is the mirror of the left copy's on the mirror."""
-    from melacli.env import layout, symmetry
-    from melacli.interface import policy_trot_goal
-
-    cfg = load_run_config("cotrain", "quick").env
-    tr, blob = load_policy("trotting")
-    ahead = policy_trot_goal(blob)
-    actor = build_actor("mela", n_experts=8, seed=6)
-    for n in range(8):
-        actor.load_expert(n, tr.net, tr.expert_in.indices, layout.goal_ahead(ahead))
-    g = gi.GateInitConfig(
-        mode="skills",
-        steer=True,
-        steer_turn=1.0,
-        steer_spin=1.0,
-        steer_samples=300,
-        steer_mirror=True,
-    )
-    (left, right), fit = gi.fit_steering_copies(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
-    assert "gate_init/steer_right_loss_end" not in fit
-    bank = actor.experts
-    obs = np.random.default_rng(2).normal(size=(8, layout.OBS_DIM)).astype(np.float32)
-    x = actor.expert_in(torch.from_numpy(obs))
-    xm = actor.expert_in(torch.from_numpy(symmetry.mirror_obs(obs).astype(np.float32)))
-    with torch.no_grad():
-        a_left = bank.expert(4)(xm)[:, :12].numpy()
-        a_right = bank.expert(5)(x)[:, :12].numpy()
-    np.testing.assert_allclose(a_right, symmetry.mirror_action(a_left), atol=1e-4)
-    assert not np.allclose(a_right, a_left, atol=1e-3)
-    assert not any(p.requires_grad for p in right.parameters())
-
-
 def test_steering_rollouts_drive_the_gate_fit_with_the_side_copy(one_torch_thread) -> None:
     """With steering copies the gate-fit rollout uses them for goals beyond steer_deg: the
     states differ from the plain switch's (which never turns) and are still deterministic."""

@@ -105,12 +105,6 @@ class GateInitConfig(StrictModel):
         "farther (needs 8 experts; the copies of a group are equal, so the initial policy "
         "does not change)",
     )
-    steer_mirror: bool = Field(
-        False,
-        description="with steer: fit only the left steering copy and make the right one its "
-        "exact mirror image (M pi(M s), melacli.nets.mlp.mirrored) instead of a second fit "
-        "from another seed, so the two turns start as each other's mirror",
-    )
     steer_samples: int = Field(
         20_000, ge=1, le=2_000_000, description="states of each steering copy's fit"
     )
@@ -405,13 +399,11 @@ def fit_steering_copies(
     :mod:`melacli.train.imitation`) to the reference trot steering left (``+steer_turn``,
     ``+steer_spin``, forward stride ``steer_stride``) and right (the negatives); returns the
     two fitted networks (left, right; eval mode, no gradients) and each fit's start and end
-    loss. With ``steer_mirror`` the right copy is the left one's mirror image (no second fit,
-    so no right-side losses). The fit's trotting env shows the goal ahead the expert saw in stage 1
+    loss. The fit's trotting env shows the goal ahead the expert saw in stage 1
     (``trot_goal_m``); with ``steer_goal`` the fit runs on the co-training task instead
     (target following's own steered reference, :func:`melacli.train.imitation.collect`)."""
     import copy
 
-    from melacli.nets.mlp import mirrored
     from melacli.train.imitation import ImitationConfig, fit_actor
 
     half = actor.n_experts // 2
@@ -427,15 +419,6 @@ def fit_steering_copies(
     fitted: list[Any] = []
     sides = ((half, "left", 1.0), (half + 1, "right", -1.0))
     for slot, side, sign in sides:
-        if side == "right" and cfg.steer_mirror:  # the left copy's mirror image, not a fit
-            right = copy.deepcopy(fitted[0])
-            right.net = mirrored(fitted[0].net, fitted[0].expert_in.indices)
-            right.eval().requires_grad_(False)
-            actor.load_expert(
-                slot, right.net, right.expert_in.indices, layout.goal_ahead(trot_goal_m)
-            )
-            fitted.append(right)
-            continue
         expert = copy.deepcopy(trotting).train()
         for p in expert.parameters():
             p.requires_grad_(True)
