@@ -252,6 +252,41 @@ def test_gated_policy_traces_hold_the_gate_weights(tmp_path) -> None:
     assert "gate" not in res2.trace.data
 
 
+@pytest.mark.parametrize("arch", ["mela", "moe"])
+def test_one_expert_alone_acts_as_its_network(tmp_path, arch: str) -> None:
+    """``POLICY#expert=K``: the action is tanh of expert K's own mean (the gated policy's
+    action when its gate is one-hot K), the reported gate is one-hot K, the name and the
+    description say which expert; a bad K or an ungated policy is a clear error."""
+    import torch
+
+    pt = _tiny_policy(tmp_path, arch)
+    full = load_any_policy(pt)
+    solo = load_any_policy(f"{pt}#expert=2")
+    obs = np.random.default_rng(0).normal(size=25).astype(np.float32)
+    a, gate = solo.act(obs, None)
+    x = torch.as_tensor(obs * full.mask)[None]
+    net = full.actor.experts.expert(2)
+    with torch.no_grad():
+        want = torch.tanh(full.actor.split_output(net(full.actor.expert_in(x)))[0])[0].numpy()
+        one_hot = torch.zeros(1, 4)
+        one_hot[0, 2] = 1.0
+        blended = full.actor.experts.blended_forward(full.actor.expert_in(x), one_hot)
+    np.testing.assert_allclose(a, want, atol=1e-6)
+    if arch == "mela":  # the blend of one-hot weights is that expert's network
+        np.testing.assert_allclose(a, np.tanh(blended[0, :12].numpy()), atol=1e-5)
+    assert not np.allclose(a, full.act(obs, None)[0], atol=1e-4)
+    np.testing.assert_array_equal(gate, [0.0, 0.0, 1.0, 0.0])
+    assert solo.name.endswith("#expert=2") and solo.describe()["expert"] == 2
+    with pytest.raises(MelaError, match="out of range; .* has experts 0..3"):
+        load_any_policy(f"{pt}#expert=4")
+    with pytest.raises(MelaError, match="has no experts"):
+        load_any_policy(f"{_tiny_policy(tmp_path, 'expert')}#expert=0")
+    with pytest.raises(MelaError, match="K with K an expert index"):
+        load_any_policy(f"{pt}#expert=x")
+    with pytest.raises(MelaError, match="not found"):
+        load_any_policy(f"{tmp_path / 'missing'}#expert=0")
+
+
 def test_policy_errors_are_clear(tmp_path) -> None:
     with pytest.raises(MelaError, match="not found; give a run folder"):
         load_any_policy(tmp_path / "missing")
