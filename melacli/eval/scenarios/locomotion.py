@@ -93,7 +93,7 @@ class SteeringParams(ScenarioParams):
     pose: str = Field("stand", description="initial pose: gait or a fall pose of fig. S26")
     radius_m: float = Field(0.25, gt=0, le=3, description="target distance (m)")
     angle_deg: float = Field(90.0, gt=0, lt=180, description="target bearing change (deg)")
-    switch_s: float = Field(6.0, gt=0, description="target moves to the right at (s)")
+    switch_s: float = Field(6.0, gt=0, description="target moves to the other side at (s)")
     max_heading_error_deg: float = Field(30.0, gt=0, le=180, description="success threshold")
     max_drift_m: float = Field(0.75, gt=0, description="max trunk displacement (m)")
     first: Literal["left", "right"] = Field(
