@@ -32,7 +32,7 @@ class PolicyFn(Protocol):
 class TorchPolicy:
     """A trained actor (run folder or policy.pt): deterministic action ``tanh(mean)``."""
 
-    def __init__(self, path: str | Path, expert: int | None = None) -> None:
+    def __init__(self, path: str | Path) -> None:
         import torch
 
         from melacli.checkpoint import load_policy
@@ -55,18 +55,22 @@ class TorchPolicy:
         self.action_map = policy_action_map(blob)  # what its actions mean (the env adopts it)
         self.lin_vel_frame = policy_lin_vel_frame(blob)  # what it observed (the env adopts it)
         self.goal_obs_max_m = policy_goal_obs_max(blob)  # how far it sees its goal (adopted)
-        self.expert = expert  # a gated policy's expert K alone (gate held at one-hot K)
-        self._solo = None
-        if expert is not None:
-            if self.n_experts == 0:
-                raise MelaError(f"--policy: '{path}' has no experts to pick {EXPERT_SEP}{expert}")
-            if not 0 <= expert < self.n_experts:
-                raise MelaError(
-                    f"--policy: {EXPERT_SEP}{expert} out of range; '{path}' has experts "
-                    f"0..{self.n_experts - 1}"
-                )
-            self._solo = self.actor.experts.expert(expert).eval()
-            self.name = f"{path}{EXPERT_SEP}{expert}"
+        self.expert: int | None = None  # a gated policy's expert alone (:meth:`only_expert`)
+        self._solo: Any = None
+
+    def only_expert(self, expert: int) -> TorchPolicy:
+        """Act with expert ``expert`` alone, the gate held at one-hot ``expert``; returns self."""
+        if self.n_experts == 0:
+            raise MelaError(f"--policy: '{self.name}' has no experts to pick {EXPERT_SEP}{expert}")
+        if not 0 <= expert < self.n_experts:
+            raise MelaError(
+                f"--policy: {EXPERT_SEP}{expert} out of range; '{self.name}' has experts "
+                f"0..{self.n_experts - 1}"
+            )
+        self._solo = self.actor.experts.expert(expert).eval()
+        self.expert = expert
+        self.name = f"{self.name}{EXPERT_SEP}{expert}"
+        return self
 
     def reset(self, env: Any) -> None:
         pass
@@ -77,11 +81,12 @@ class TorchPolicy:
             x = torch.as_tensor(np.asarray(obs, np.float32) * self.mask).unsqueeze(0)
             if self._solo is not None:
                 mean, _ = self.actor.split_output(self._solo(self.actor.expert_in(x)))
-                a = torch.tanh(mean)[0].double().numpy()
-                return a, np.eye(self.n_experts)[self.expert]
-            mean, _, gate = self.actor(x)
+                gate = np.eye(self.n_experts)[self.expert]
+            else:
+                mean, _, g = self.actor(x)
+                gate = g[0].double().numpy() if g is not None else None
             a = torch.tanh(mean)[0].double().numpy()
-        return a, (gate[0].double().numpy() if gate is not None else None)
+        return a, gate
 
     def describe(self) -> dict[str, Any]:
         out = {"kind": "torch", "arch": self.arch, "task": self.task, "n_experts": self.n_experts}
@@ -149,7 +154,12 @@ def load_any_policy(spec: str | Path) -> PolicyFn:
         base, _, k = str(spec).rpartition(EXPERT_SEP)
         if not k.isdigit():
             raise MelaError(f"--policy: '{spec}': give {EXPERT_SEP}K with K an expert index")
-        return TorchPolicy(_torch_path(base), expert=int(k))
+        pol = load_any_policy(base)
+        if not isinstance(pol, TorchPolicy):
+            raise MelaError(
+                f"--policy: '{base}': {EXPERT_SEP} needs a run folder, a policy.pt or a name"
+            )
+        return pol.only_expert(int(k))
     if str(spec) == "baseline":
         from melacli.eval.baseline import BaselineController
 
@@ -166,21 +176,6 @@ def load_any_policy(spec: str | Path) -> PolicyFn:
     if p.is_dir() or p.suffix == ".pt":
         return TorchPolicy(p)
     raise MelaError(f"--policy: '{spec}' has an unknown type '{p.suffix}'; give {POLICY_HELP}")
-
-
-def _torch_path(spec: str) -> str:
-    """``spec`` if it names a trained torch policy (shipped name, run folder, .pt), else a
-    :class:`MelaError` naming the field."""
-    from melacli import policies
-
-    p = Path(spec)
-    if policies.is_shipped_name(spec) and not p.exists():
-        return spec
-    if not p.exists():
-        raise MelaError(f"--policy: '{spec}' not found; give {POLICY_HELP}")
-    if p.is_dir() or (p.suffix == ".pt" and not p.name.endswith(".jit.pt")):
-        return spec
-    raise MelaError(f"--policy: '{spec}': {EXPERT_SEP} needs a run folder, a policy.pt or a name")
 
 
 def _natural_key(path: str) -> list[Any]:
