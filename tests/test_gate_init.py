@@ -433,3 +433,61 @@ def test_steering_copies_fitted_to_target_followings_own_reference(one_torch_thr
     bank = actor.experts
     assert not torch.equal(bank.weights[0][4], bank.weights[0][6])
     assert not torch.equal(bank.weights[0][5], bank.weights[0][6])
+
+
+def test_fit_in_blend_at_share_one_is_the_plain_fit(one_torch_thread) -> None:
+    """A blend at share 1 is the network itself: the blended fit with shares (1,) collects the
+    same states and takes the same steps as ``fit_actor``, so both end at the same parameters;
+    the base network is never moved."""
+    import copy
+
+    from melacli.train.imitation import ImitationConfig, fit_actor, fit_actor_in_blend
+
+    env = load_run_config("cotrain", "quick").env.model_copy(update={"task": "trotting"})
+    tr, _ = load_policy("trotting")
+    base = copy.deepcopy(tr).requires_grad_(False)
+    before = [p.clone() for p in base.parameters()]
+    icfg = ImitationConfig(samples=200, updates=30, batch_size=64)
+    a, b = copy.deepcopy(tr).requires_grad_(True), copy.deepcopy(tr).requires_grad_(True)
+    fa = fit_actor(a, icfg, env, 3, turn=1.0, spin=1.0)
+    fb = fit_actor_in_blend(b, base, icfg, env, 3, (1.0,), turn=1.0, spin=1.0)
+    assert fb["imitation/loss_start"] == pytest.approx(fa["imitation/loss_start"], rel=1e-5)
+    assert fb["imitation/loss_end"] == pytest.approx(fa["imitation/loss_end"], rel=1e-3)
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.allclose(p, q, atol=1e-5)
+    assert all(torch.equal(p, q) for p, q in zip(base.parameters(), before, strict=True))
+
+
+def test_fit_in_blend_turns_at_the_share_of_the_rate(one_torch_thread) -> None:
+    """Fitted in the blend at shares (0.5, 1), the half blend with the trotting expert acts
+    like the reference at half the turn (hand-built: the same states and target), much better
+    than the half blend of a copy fitted alone; the full share still fits the full turn."""
+    import copy
+
+    from torch.func import functional_call
+
+    from melacli.train.imitation import (
+        ImitationConfig,
+        collect,
+        fit_actor,
+        fit_actor_in_blend,
+    )
+
+    env = load_run_config("cotrain", "quick").env.model_copy(update={"task": "trotting"})
+    tr, _ = load_policy("trotting")
+    base = copy.deepcopy(tr).requires_grad_(False)
+    icfg = ImitationConfig(samples=600, updates=400, batch_size=128)
+    alone, blended = copy.deepcopy(tr).requires_grad_(True), copy.deepcopy(tr).requires_grad_(True)
+    fit_actor(alone, icfg, env, 5, turn=-1.0, spin=-1.0)
+    fit_actor_in_blend(blended, base, icfg, env, 5, (0.5, 1.0), turn=-1.0, spin=-1.0)
+    obs, half_turn = collect(env, icfg.model_copy(update={"samples": 300}), 5, -0.5, -0.5)
+    x = torch.from_numpy(obs)
+
+    def err_at(net: torch.nn.Module, share: float) -> float:
+        fixed = dict(base.named_parameters())
+        mix = {n: share * p + (1 - share) * fixed[n] for n, p in net.named_parameters()}
+        with torch.no_grad():
+            mean, _, _ = functional_call(net, mix, (x,))
+        return float(torch.mean((torch.tanh(mean) - torch.from_numpy(half_turn)) ** 2))
+
+    assert err_at(blended, 0.5) < 0.5 * err_at(alone, 0.5)

@@ -35,7 +35,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, field_validator, model_validator
 
 from melacli.config import StrictModel
 from melacli.env import layout
@@ -105,6 +105,14 @@ class GateInitConfig(StrictModel):
         "farther (needs 8 experts; the copies of a group are equal, so the initial policy "
         "does not change)",
     )
+    steer_blend: tuple[float, ...] = Field(
+        (),
+        max_length=8,
+        description="with steer_turn / steer_spin: fit each steering copy inside its "
+        "parameter blend with the trotting expert at these shares s (each in (0, 1]), to turn "
+        "at s of the full rate there (() : the copy is fitted alone; measured: alone, the "
+        "right copy lost its turn at a 0.5 share while the left kept it)",
+    )
     steer_samples: int = Field(
         20_000, ge=1, le=2_000_000, description="states of each steering copy's fit"
     )
@@ -134,6 +142,21 @@ class GateInitConfig(StrictModel):
         le=2.0,
         description="... or below this fraction of env.target_height (trunk height)",
     )
+
+    @field_validator("steer_blend")
+    @classmethod
+    def _shares_in_unit_interval(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not 0.0 < s <= 1.0 for s in v):
+            raise ValueError(f"every share must be in (0, 1], got {list(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _blend_needs_a_fixed_turn(self) -> GateInitConfig:
+        if self.steer_blend and self.steer_goal:
+            raise ValueError(
+                "steer_blend fits a fixed left / right turn; set steer_goal=false or steer_blend=[]"
+            )
+        return self
 
 
 def is_fallen(tilt_rad: float, height_m: float, cfg: GateInitConfig, target_height: float) -> bool:
@@ -404,7 +427,7 @@ def fit_steering_copies(
     (target following's own steered reference, :func:`melacli.train.imitation.collect`)."""
     import copy
 
-    from melacli.train.imitation import ImitationConfig, fit_actor
+    from melacli.train.imitation import ImitationConfig, fit_actor, fit_actor_in_blend
 
     half = actor.n_experts // 2
     # steer_goal: the co-training task itself; else trotting with the goal ahead of stage 1
@@ -422,15 +445,28 @@ def fit_steering_copies(
         expert = copy.deepcopy(trotting).train()
         for p in expert.parameters():
             p.requires_grad_(True)
-        fit = fit_actor(
-            expert,
-            icfg,
-            trot_env,
-            seed + slot,
-            sign * cfg.steer_turn,
-            sign * cfg.steer_spin,
-            cfg.steer_stride,
-        )
+        if cfg.steer_blend and not cfg.steer_goal:
+            fit = fit_actor_in_blend(
+                expert,
+                trotting,
+                icfg,
+                trot_env,
+                seed + slot,
+                cfg.steer_blend,
+                sign * cfg.steer_turn,
+                sign * cfg.steer_spin,
+                cfg.steer_stride,
+            )
+        else:
+            fit = fit_actor(
+                expert,
+                icfg,
+                trot_env,
+                seed + slot,
+                sign * cfg.steer_turn,
+                sign * cfg.steer_spin,
+                cfg.steer_stride,
+            )
         actor.load_expert(
             slot, expert.net, expert.expert_in.indices, layout.goal_ahead(trot_goal_m)
         )

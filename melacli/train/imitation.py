@@ -138,3 +138,57 @@ def fit_actor(
     if not math.isfinite(end):
         raise RuntimeError("imitation: the fit diverged (non-finite loss)")
     return {"imitation/samples": len(x), "imitation/loss_start": start, "imitation/loss_end": end}
+
+
+def fit_actor_in_blend(
+    actor: torch.nn.Module,
+    base: torch.nn.Module,
+    cfg: ImitationConfig,
+    env_cfg: EnvConfig,
+    seed: int,
+    shares: tuple[float, ...],
+    turn: float = 0.0,
+    spin: float = 0.0,
+    stride: float = 1.0,
+) -> dict[str, Any]:
+    """Fit ``actor`` in place so that its parameter blend with ``base`` (same architecture,
+    held fixed), ``s * theta_actor + (1 - s) * theta_base`` for each share ``s`` in ``shares``,
+    acts like the reference gait steering by ``s * turn`` and ``s * spin`` (forward stride
+    ``stride``): a gate that gives the fitted network the share ``s`` then turns at ``s`` of
+    the full rate, instead of losing the turn the moment another network is blended in
+    (a MELA blend is linear in the parameters, not in the action).
+
+    Each share gets ``cfg.samples // len(shares)`` states of its own replayed reference
+    (:func:`collect`, seed ``seed + k``); every gradient step sees all shares. Returns the
+    figures of :func:`fit_actor` (losses over all shares)."""
+    from torch.func import functional_call
+
+    per = max(1, cfg.samples // len(shares))
+    sub = cfg.model_copy(update={"samples": per})
+    xs, ys, ks = [], [], []
+    for k, s in enumerate(shares):
+        obs, target = collect(env_cfg, sub, seed + k, s * turn, s * spin, stride)
+        xs.append(torch.from_numpy(obs))
+        ys.append(torch.from_numpy(target))
+        ks.append(torch.full((len(obs),), k))
+    x, y, level = torch.cat(xs), torch.cat(ys), torch.cat(ks)
+    fixed = {n: p.detach().clone() for n, p in base.named_parameters()}
+    names = [n for n, p in actor.named_parameters() if p.requires_grad]
+    own = dict(actor.named_parameters())
+
+    def loss_of(idx: torch.Tensor) -> torch.Tensor:
+        total = torch.zeros(())
+        for k, s in enumerate(shares):
+            rows = idx[level[idx] == k]
+            if len(rows) == 0:
+                continue
+            blended = {n: s * own[n] + (1.0 - s) * fixed[n] for n in names}
+            mean, _, _ = functional_call(actor, blended, (x[rows],))
+            total = total + torch.sum((torch.tanh(mean) - y[rows]) ** 2) / mean.shape[-1]
+        return total / len(idx)
+
+    params = [own[n] for n in names]
+    start, end = minibatch_fit(loss_of, params, len(x), cfg.updates, cfg.batch_size, cfg.lr, seed)
+    if not math.isfinite(end):
+        raise RuntimeError("imitation: the blended fit diverged (non-finite loss)")
+    return {"imitation/samples": len(x), "imitation/loss_start": start, "imitation/loss_end": end}
