@@ -287,6 +287,47 @@ def test_one_expert_alone_acts_as_its_network(tmp_path, arch: str) -> None:
         load_any_policy(f"{tmp_path / 'missing'}#expert=0")
 
 
+@pytest.mark.parametrize("arch", ["mela", "moe"])
+def test_fixed_gate_blends_the_given_weights(tmp_path, arch: str) -> None:
+    """``POLICY#gate=W0,...``: with weights (1, 1, 0, 0) (normalised to 1/2, 1/2) MELA acts as
+    the network whose parameters are the mean of experts 0 and 1 (built here by hand), MoE as
+    the mean of their outputs; the reported gate is the normalised weights; bad weights are
+    one-line errors."""
+    import copy
+
+    import torch
+
+    pt = _tiny_policy(tmp_path, arch)
+    full = load_any_policy(pt)
+    held = load_any_policy(f"{pt}#gate=1,1,0,0")
+    obs = np.random.default_rng(1).normal(size=25).astype(np.float32)
+    a, gate = held.act(obs, None)
+    x = torch.as_tensor(obs * full.mask)[None]
+    e0, e1 = full.actor.experts.expert(0), full.actor.experts.expert(1)
+    with torch.no_grad():
+        xin = full.actor.expert_in(x)
+        if arch == "mela":
+            mid = copy.deepcopy(e0)
+            for p, p0, p1 in zip(mid.parameters(), e0.parameters(), e1.parameters(), strict=True):
+                p.copy_((p0 + p1) / 2)
+            out = mid(xin)
+        else:
+            out = (e0(xin) + e1(xin)) / 2
+        want = torch.tanh(full.actor.split_output(out)[0])[0].numpy()
+    np.testing.assert_allclose(a, want, atol=1e-5)
+    np.testing.assert_allclose(gate, [0.5, 0.5, 0.0, 0.0])
+    assert held.describe()["fixed_gate"] == [0.5, 0.5, 0.0, 0.0]
+    assert held.name.endswith("#gate=1,1,0,0")
+    with pytest.raises(MelaError, match="got 3 weights; .* has 4 experts"):
+        load_any_policy(f"{pt}#gate=1,0,0")
+    with pytest.raises(MelaError, match="must be finite, >= 0 and not all 0"):
+        load_any_policy(f"{pt}#gate=1,-1,0,0")
+    with pytest.raises(MelaError, match="one number per expert"):
+        load_any_policy(f"{pt}#gate=1,x,0,0")
+    with pytest.raises(MelaError, match="has no gate"):
+        load_any_policy(f"{_tiny_policy(tmp_path, 'expert')}#gate=1")
+
+
 def test_policy_errors_are_clear(tmp_path) -> None:
     with pytest.raises(MelaError, match="not found; give a run folder"):
         load_any_policy(tmp_path / "missing")

@@ -4,6 +4,7 @@ baseline; each as a numpy policy that masks what its training task did not obser
 from __future__ import annotations
 
 import glob
+import math
 import re
 from collections.abc import Sequence
 from pathlib import Path
@@ -57,6 +58,7 @@ class TorchPolicy:
         self.goal_obs_max_m = policy_goal_obs_max(blob)  # how far it sees its goal (adopted)
         self.expert: int | None = None  # a gated policy's expert alone (:meth:`only_expert`)
         self._solo: Any = None
+        self._gate: Any = None  # a gated policy's weights held fixed (:meth:`fixed_gate`)
 
     def only_expert(self, expert: int) -> TorchPolicy:
         """Act with expert ``expert`` alone, the gate held at one-hot ``expert``; returns self."""
@@ -72,6 +74,24 @@ class TorchPolicy:
         self.name = f"{self.name}{EXPERT_SEP}{expert}"
         return self
 
+    def fixed_gate(self, weights: Sequence[float]) -> TorchPolicy:
+        """Act with the gate held at ``weights`` (N values >= 0, normalised to sum 1) in every
+        state: the MELA blend (or MoE mixture) of those weights; returns self."""
+        w = [float(v) for v in weights]
+        if self.n_experts == 0:
+            raise MelaError(f"--policy: '{self.name}' has no gate to hold at {GATE_SEP}...")
+        if len(w) != self.n_experts:
+            raise MelaError(
+                f"--policy: {GATE_SEP} got {len(w)} weights; '{self.name}' has "
+                f"{self.n_experts} experts (give one weight each, comma-separated)"
+            )
+        if any(not math.isfinite(v) or v < 0 for v in w) or sum(w) <= 0:
+            raise MelaError(f"--policy: {GATE_SEP} weights {w} must be finite, >= 0 and not all 0")
+        total = sum(w)
+        self._gate = self._torch.tensor([v / total for v in w], dtype=self._torch.float32)
+        self.name = f"{self.name}{GATE_SEP}{','.join(f'{v:g}' for v in w)}"
+        return self
+
     def reset(self, env: Any) -> None:
         pass
 
@@ -82,6 +102,9 @@ class TorchPolicy:
             if self._solo is not None:
                 mean, _ = self.actor.split_output(self._solo(self.actor.expert_in(x)))
                 gate = np.eye(self.n_experts)[self.expert]
+            elif self._gate is not None:
+                mean, _, _ = self.actor.blend(x, self._gate[None])
+                gate = self._gate.double().numpy()
             else:
                 mean, _, g = self.actor(x)
                 gate = g[0].double().numpy() if g is not None else None
@@ -90,6 +113,8 @@ class TorchPolicy:
 
     def describe(self) -> dict[str, Any]:
         out = {"kind": "torch", "arch": self.arch, "task": self.task, "n_experts": self.n_experts}
+        if self._gate is not None:
+            out["fixed_gate"] = [float(v) for v in self._gate]
         return out if self.expert is None else out | {"expert": self.expert}
 
 
@@ -141,25 +166,41 @@ class ExportedPolicy:
 
 POLICY_HELP = (
     "a run folder, a policy.pt, an exported .onnx/.npz/.jit.pt file, baseline, or a shipped "
-    "policy (fall-recovery, trotting); a gated one's expert K alone as POLICY#expert=K"
+    "policy (fall-recovery, trotting); a gated one's expert K alone as POLICY#expert=K, or "
+    "its gate held at given weights as POLICY#gate=W0,W1,..."
 )
 
 EXPERT_SEP = "#expert="
 """``POLICY#expert=K``: expert K of a gated policy alone, its gate held at one-hot K."""
+GATE_SEP = "#gate="
+"""``POLICY#gate=W0,...``: a gated policy with its gate held at these weights everywhere."""
+
+
+def _torch_base(base: str, sep: str) -> TorchPolicy:
+    """The gated torch policy ``base`` that ``sep`` (a separator) applies to."""
+    pol = load_any_policy(base)
+    if not isinstance(pol, TorchPolicy):
+        raise MelaError(f"--policy: '{base}': {sep} needs a run folder, a policy.pt or a name")
+    return pol
 
 
 def load_any_policy(spec: str | Path) -> PolicyFn:
-    """``baseline`` | run folder | ``.pt`` file | ``.onnx``/``.npz`` export -> a policy."""
+    """``baseline`` | run folder | ``.pt`` file | ``.onnx``/``.npz`` export -> a policy
+    (``#expert=K`` / ``#gate=W0,...`` after a gated torch policy: see the separators)."""
     if EXPERT_SEP in str(spec):
         base, _, k = str(spec).rpartition(EXPERT_SEP)
         if not k.isdigit():
             raise MelaError(f"--policy: '{spec}': give {EXPERT_SEP}K with K an expert index")
-        pol = load_any_policy(base)
-        if not isinstance(pol, TorchPolicy):
+        return _torch_base(base, EXPERT_SEP).only_expert(int(k))
+    if GATE_SEP in str(spec):
+        base, _, ws = str(spec).rpartition(GATE_SEP)
+        try:
+            weights = [float(v) for v in ws.split(",")]
+        except ValueError:
             raise MelaError(
-                f"--policy: '{base}': {EXPERT_SEP} needs a run folder, a policy.pt or a name"
-            )
-        return pol.only_expert(int(k))
+                f"--policy: '{spec}': give {GATE_SEP}W0,W1,... with one number per expert"
+            ) from None
+        return _torch_base(base, GATE_SEP).fixed_gate(weights)
     if str(spec) == "baseline":
         from melacli.eval.baseline import BaselineController
 

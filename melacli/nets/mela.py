@@ -68,7 +68,11 @@ class MelaActor(GatedExpertsActor):
     arch = "mela"
 
     def forward(self, obs: torch.Tensor) -> ActorOutput:
-        alpha = self.gate_weights(obs)
+        return self.blend(obs, self.gate_weights(obs))
+
+    def blend(self, obs: torch.Tensor, alpha: torch.Tensor) -> ActorOutput:
+        """The synthesised network of weights ``alpha`` (B, N) (the gate's, or given) on
+        ``obs`` (B, obs_dim)."""
         out = self.experts.blended_forward(self.expert_in(obs), alpha)
         mean, log_std = self.split_output(out)
         return ActorOutput(mean, log_std, alpha)

@@ -24,7 +24,11 @@ class MoeActor(GatedExpertsActor):
     arch = "moe"
 
     def forward(self, obs: torch.Tensor) -> ActorOutput:
-        alpha = self.gate_weights(obs)
+        return self.blend(obs, self.gate_weights(obs))
+
+    def blend(self, obs: torch.Tensor, alpha: torch.Tensor) -> ActorOutput:
+        """The experts' outputs mixed by weights ``alpha`` (B, N) (the gate's, or given) on
+        ``obs`` (B, obs_dim)."""
         outs = self.experts.all_outputs(self.expert_in(obs))  # (N, B, 2A)
         out = torch.einsum("bn,nbo->bo", alpha.to(outs.dtype), outs)
         mean, log_std = self.split_output(out)
