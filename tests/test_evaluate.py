@@ -252,19 +252,26 @@ def test_gated_policy_traces_hold_the_gate_weights(tmp_path) -> None:
     assert "gate" not in res2.trace.data
 
 
-@pytest.mark.parametrize("arch", ["mela", "moe"])
-def test_one_expert_alone_acts_as_its_network(tmp_path, arch: str) -> None:
-    """``POLICY#expert=K``: the action is tanh of expert K's own mean (the gated policy's
-    action when its gate is one-hot K), the reported gate is one-hot K, the name and the
-    description say which expert; a bad K or an ungated policy is a clear error."""
+def _with_suffix(tmp_path, arch: str, suffix: str) -> tuple[Any, Any, np.ndarray, Any]:
+    """A tiny gated policy, the same with ``suffix``, an observation (25,) and the masked
+    observation as a (1, 25) tensor."""
     import torch
 
     pt = _tiny_policy(tmp_path, arch)
     full = load_any_policy(pt)
-    solo = load_any_policy(f"{pt}#expert=2")
     obs = np.random.default_rng(0).normal(size=25).astype(np.float32)
+    return full, load_any_policy(f"{pt}{suffix}"), obs, torch.as_tensor(obs * full.mask)[None]
+
+
+@pytest.mark.parametrize("arch", ["mela", "moe"])
+def test_one_expert_alone_acts_as_its_network(tmp_path, arch: str) -> None:
+    """``POLICY#expert=K``: the action is tanh of expert K's own mean (the gated policy's
+    action when its gate is one-hot K), the reported gate is one-hot K, the name and the
+    description say which expert (errors: :func:`test_gated_policy_suffix_errors`)."""
+    import torch
+
+    full, solo, obs, x = _with_suffix(tmp_path, arch, "#expert=2")
     a, gate = solo.act(obs, None)
-    x = torch.as_tensor(obs * full.mask)[None]
     net = full.actor.experts.expert(2)
     with torch.no_grad():
         want = torch.tanh(full.actor.split_output(net(full.actor.expert_in(x)))[0])[0].numpy()
@@ -277,32 +284,19 @@ def test_one_expert_alone_acts_as_its_network(tmp_path, arch: str) -> None:
     assert not np.allclose(a, full.act(obs, None)[0], atol=1e-4)
     np.testing.assert_array_equal(gate, [0.0, 0.0, 1.0, 0.0])
     assert solo.name.endswith("#expert=2") and solo.describe()["expert"] == 2
-    with pytest.raises(MelaError, match="out of range; .* has experts 0..3"):
-        load_any_policy(f"{pt}#expert=4")
-    with pytest.raises(MelaError, match="has no experts"):
-        load_any_policy(f"{_tiny_policy(tmp_path, 'expert')}#expert=0")
-    with pytest.raises(MelaError, match="K with K an expert index"):
-        load_any_policy(f"{pt}#expert=x")
-    with pytest.raises(MelaError, match="not found"):
-        load_any_policy(f"{tmp_path / 'missing'}#expert=0")
 
 
 @pytest.mark.parametrize("arch", ["mela", "moe"])
 def test_fixed_gate_blends_the_given_weights(tmp_path, arch: str) -> None:
     """``POLICY#gate=W0,...``: with weights (1, 1, 0, 0) (normalised to 1/2, 1/2) MELA acts as
     the network whose parameters are the mean of experts 0 and 1 (built here by hand), MoE as
-    the mean of their outputs; the reported gate is the normalised weights; bad weights are
-    one-line errors."""
+    the mean of their outputs; the reported gate is the normalised weights."""
     import copy
 
     import torch
 
-    pt = _tiny_policy(tmp_path, arch)
-    full = load_any_policy(pt)
-    held = load_any_policy(f"{pt}#gate=1,1,0,0")
-    obs = np.random.default_rng(1).normal(size=25).astype(np.float32)
+    full, held, obs, x = _with_suffix(tmp_path, arch, "#gate=1,1,0,0")
     a, gate = held.act(obs, None)
-    x = torch.as_tensor(obs * full.mask)[None]
     e0, e1 = full.actor.experts.expert(0), full.actor.experts.expert(1)
     with torch.no_grad():
         xin = full.actor.expert_in(x)
@@ -318,14 +312,27 @@ def test_fixed_gate_blends_the_given_weights(tmp_path, arch: str) -> None:
     np.testing.assert_allclose(gate, [0.5, 0.5, 0.0, 0.0])
     assert held.describe()["fixed_gate"] == [0.5, 0.5, 0.0, 0.0]
     assert held.name.endswith("#gate=1,1,0,0")
-    with pytest.raises(MelaError, match="got 3 weights; .* has 4 experts"):
-        load_any_policy(f"{pt}#gate=1,0,0")
-    with pytest.raises(MelaError, match="must be finite, >= 0 and not all 0"):
-        load_any_policy(f"{pt}#gate=1,-1,0,0")
-    with pytest.raises(MelaError, match="one number per expert"):
-        load_any_policy(f"{pt}#gate=1,x,0,0")
-    with pytest.raises(MelaError, match="has no gate"):
-        load_any_policy(f"{_tiny_policy(tmp_path, 'expert')}#gate=1")
+
+
+@pytest.mark.parametrize(
+    ("arch", "suffix", "message"),
+    [
+        ("mela", "#expert=4", "out of range; .* has experts 0..3"),
+        ("expert", "#expert=0", "has no experts"),
+        ("mela", "#expert=x", "K with K an expert index"),
+        (None, "#expert=0", "not found"),
+        ("mela", "#gate=1,0,0", "got 3 weights; .* has 4 experts"),
+        ("moe", "#gate=1,-1,0,0", "must be finite, >= 0 and not all 0"),
+        ("mela", "#gate=1,x,0,0", "one number per expert"),
+        ("expert", "#gate=1", "has no gate"),
+    ],
+)
+def test_gated_policy_suffix_errors(tmp_path, arch: str | None, suffix: str, message: str) -> None:
+    """A bad ``#expert=K`` / ``#gate=...`` suffix, or one on an ungated or missing policy, is
+    a one-line error that says what to give."""
+    base = _tiny_policy(tmp_path, arch) if arch else tmp_path / "missing"
+    with pytest.raises(MelaError, match=message):
+        load_any_policy(f"{base}{suffix}")
 
 
 def test_policy_errors_are_clear(tmp_path) -> None:
