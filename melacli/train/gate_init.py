@@ -445,28 +445,13 @@ def fit_steering_copies(
         expert = copy.deepcopy(trotting).train()
         for p in expert.parameters():
             p.requires_grad_(True)
-        if cfg.steer_blend and not cfg.steer_goal:
+        steer = (sign * cfg.steer_turn, sign * cfg.steer_spin, cfg.steer_stride)
+        if cfg.steer_blend:  # never with steer_goal (the config refuses the pair)
             fit = fit_actor_in_blend(
-                expert,
-                trotting,
-                icfg,
-                trot_env,
-                seed + slot,
-                cfg.steer_blend,
-                sign * cfg.steer_turn,
-                sign * cfg.steer_spin,
-                cfg.steer_stride,
+                expert, trotting, icfg, trot_env, seed + slot, cfg.steer_blend, *steer
             )
         else:
-            fit = fit_actor(
-                expert,
-                icfg,
-                trot_env,
-                seed + slot,
-                sign * cfg.steer_turn,
-                sign * cfg.steer_spin,
-                cfg.steer_stride,
-            )
+            fit = fit_actor(expert, icfg, trot_env, seed + slot, *steer)
         actor.load_expert(
             slot, expert.net, expert.expert_in.indices, layout.goal_ahead(trot_goal_m)
         )

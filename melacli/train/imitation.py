@@ -134,10 +134,22 @@ def fit_actor(
         return torch.mean((torch.tanh(mean) - y[idx]) ** 2)
 
     params = [p for p in actor.parameters() if p.requires_grad]
-    start, end = minibatch_fit(loss_of, params, len(x), cfg.updates, cfg.batch_size, cfg.lr, seed)
+    return _fit_figures(loss_of, params, len(x), cfg, seed)
+
+
+def _fit_figures(
+    loss_of: Callable[[torch.Tensor], torch.Tensor],
+    params: list[torch.Tensor],
+    n: int,
+    cfg: ImitationConfig,
+    seed: int,
+) -> dict[str, Any]:
+    """:func:`minibatch_fit` with ``cfg``'s steps, checked for divergence; returns the
+    figures (``imitation/samples``, ``imitation/loss_start``, ``imitation/loss_end``)."""
+    start, end = minibatch_fit(loss_of, params, n, cfg.updates, cfg.batch_size, cfg.lr, seed)
     if not math.isfinite(end):
         raise RuntimeError("imitation: the fit diverged (non-finite loss)")
-    return {"imitation/samples": len(x), "imitation/loss_start": start, "imitation/loss_end": end}
+    return {"imitation/samples": n, "imitation/loss_start": start, "imitation/loss_end": end}
 
 
 def fit_actor_in_blend(
@@ -187,8 +199,4 @@ def fit_actor_in_blend(
             total = total + torch.sum((torch.tanh(mean) - y[rows]) ** 2) / mean.shape[-1]
         return total / len(idx)
 
-    params = [own[n] for n in names]
-    start, end = minibatch_fit(loss_of, params, len(x), cfg.updates, cfg.batch_size, cfg.lr, seed)
-    if not math.isfinite(end):
-        raise RuntimeError("imitation: the blended fit diverged (non-finite loss)")
-    return {"imitation/samples": len(x), "imitation/loss_start": start, "imitation/loss_end": end}
+    return _fit_figures(loss_of, [own[n] for n in names], len(x), cfg, seed)
