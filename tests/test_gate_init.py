@@ -302,6 +302,85 @@ class _turning_policy(torch.nn.Module):
         return a, None, None
 
 
+def test_stop_copy_is_fitted_to_trot_in_place(one_torch_thread) -> None:
+    """stop_copy: copy N/2 + 2 (specialise's near-goal copy) is fitted to the reference trot
+    on the spot: the fit lowers its loss, only slot 6 moves, and the fitted network is the
+    one now in that slot."""
+    from melacli.env import layout
+    from melacli.interface import policy_trot_goal
+
+    cfg = load_run_config("cotrain", "quick").env
+    tr, blob = load_policy("trotting")
+    ahead = policy_trot_goal(blob)
+    actor = build_actor("mela", n_experts=8, seed=6, expert_index=list(range(23)))
+    for n in range(8):
+        actor.load_expert(n, tr.net, tr.expert_in.indices, layout.goal_ahead(ahead))
+    before = [w.clone() for w in actor.experts.weights[0]]
+    g = gi.GateInitConfig(
+        mode="skills", steer=True, specialise=True, stop_copy=True, steer_samples=400
+    )
+    stop, fit = gi.fit_stop_copy(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
+    assert fit["gate_init/stop_loss_end"] < fit["gate_init/stop_loss_start"]
+    bank = actor.experts.weights[0]
+    assert not torch.equal(bank[6], before[6])
+    assert all(torch.equal(bank[n], before[n]) for n in (0, 1, 2, 3, 4, 5, 7))
+    assert torch.equal(stop.net.layers[0].weight.T[list(range(23))], bank[6])
+    assert not any(p.requires_grad for p in stop.parameters())
+
+
+def test_stop_copy_drives_the_gate_fit_near_the_goal(one_torch_thread) -> None:
+    """With a stop copy the gate-fit rollout uses it for an upright robot within goal_reached
+    of its goal (and not otherwise): every goal drawn near makes it drive, deterministically."""
+    quick = load_run_config("cotrain", "quick").env
+    near = quick.model_copy(update={"goal_near_share": 1.0, "goal_near_m": (0.1, 0.2)})
+    far = quick.model_copy(update={"goal_near_share": 0.0, "goal_reached": 0.0})
+    fr, _ = load_policy("fall-recovery")
+    tr, _ = load_policy("trotting")
+    g = gi.GateInitConfig(mode="skills", samples=200, steer=True, specialise=True, stop_copy=True)
+    stop = _turning_policy(0.0)
+    a, _ = gi.collect(near, fr, tr, g, seed=3, stop=stop)
+    assert stop.calls > 0
+    again, _ = gi.collect(near, fr, tr, g, seed=3, stop=_turning_policy(0.0))
+    assert np.array_equal(a, again)
+    unused = _turning_policy(0.0)
+    gi.collect(far, fr, tr, g, seed=3, stop=unused)
+    assert unused.calls == 0
+
+
+def test_stop_stride_default_trots_in_place() -> None:
+    """The reference trot replayed open loop for 6 s (150 policy steps, seed 0, quick gait):
+    at stride 0 it walks backwards (the PD-tracked feet touch down behind the hip), at the
+    stop copy's default stride it stays within a few centimetres of its start."""
+    from melacli.env.locomotion import LocomotionEnv
+
+    cfg = load_run_config("cotrain", "quick").env.model_copy(update={"task": "trotting"})
+
+    def forward_m(stride: float) -> float:
+        env = LocomotionEnv("trotting", cfg)
+        env.reset(seed=0, options={"pose": "gait"})
+        start, yaw0 = env.physics.base_pos()[:2].copy(), env.physics.yaw()
+        for _ in range(150):
+            q = env.gait.joint_reference(env.phase + 0.08 / env.gait.period, 0.0, 0.0, stride)
+            a = np.clip(env.action_map.to_action(q), -0.995, 0.995).astype(np.float32)
+            _, _, term, trunc, _ = env.step(a)
+            assert not (term or trunc)
+        d = env.physics.base_pos()[:2] - start
+        env.close()
+        return float(math.cos(yaw0) * d[0] + math.sin(yaw0) * d[1])
+
+    assert forward_m(0.0) < -0.3
+    assert abs(forward_m(gi.GateInitConfig().stop_stride)) < 0.1
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [{"stop_copy": True}, {"stop_copy": True, "steer": True}],
+)
+def test_stop_copy_needs_specialise(fields: dict[str, bool]) -> None:
+    with pytest.raises(Exception, match="stop_copy.*specialise=true"):
+        gi.GateInitConfig(mode="skills", **fields)
+
+
 def test_spin_reference_sweeps_the_feet_sideways_through_the_hip_roll() -> None:
     """spin (rad/s) moves each stance foot sideways by the arc the trunk turns through above
     it, sweep = stride_gain * spin * stance time * hip x: a front foot from +sweep/2 to

@@ -113,6 +113,21 @@ class GateInitConfig(StrictModel):
         "at s of the full rate there (() : the copy is fitted alone; measured: alone, the "
         "right copy lost its turn at a 0.5 share while the left kept it)",
     )
+    stop_copy: bool = Field(
+        False,
+        description="with specialise: trotting copy N/2+2 (the one that leads within "
+        "env.goal_reached of the goal) is first fitted to the reference trot on the spot "
+        "(forward stride stop_stride, no turn), so a robot at its goal can trot in place "
+        "instead of on (every expert trots forward: measured, policies circle a near goal)",
+    )
+    stop_stride: float = Field(
+        0.14,
+        ge=0,
+        le=1.0,
+        description="the stop copy's reference forward stride scale: 0.14 trots in place "
+        "(the reference replayed open loop with the quick gait for 12 s: stride 0 walks back "
+        "0.9-1.05 m, 0.14 moves -0.02 to +0.08 m; stride 1 goes 6.5-6.7 m)",
+    )
     steer_samples: int = Field(
         20_000, ge=1, le=2_000_000, description="states of each steering copy's fit"
     )
@@ -158,6 +173,15 @@ class GateInitConfig(StrictModel):
             )
         return self
 
+    @model_validator(mode="after")
+    def _stop_copy_needs_specialise(self) -> GateInitConfig:
+        if self.stop_copy and not (self.steer and self.specialise):
+            raise ValueError(
+                "stop_copy leads through specialise's near-goal copy; set steer=true and "
+                "specialise=true, or stop_copy=false"
+            )
+        return self
+
 
 def is_fallen(tilt_rad: float, height_m: float, cfg: GateInitConfig, target_height: float) -> bool:
     """The switch's rule: tilted over ``fallen_tilt_deg`` or lower than ``fallen_height``."""
@@ -174,13 +198,16 @@ def collect(
     cfg: GateInitConfig,
     seed: int,
     steering: tuple[torch.nn.Module, torch.nn.Module] | None = None,
+    stop: torch.nn.Module | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Roll out the switch between the two experts on ``env_cfg``'s task.
 
     With ``steering`` (the fitted left and right steering copies), an upright robot whose goal
     lies more than ``steer_deg`` to one side is driven by that side's copy instead of the
     trotting expert, so the fit also sees the states of turning (yaw rates, sideways steps)
-    that the gate will meet once it steers.
+    that the gate will meet once it steers. With ``stop`` (the on-the-spot copy), an upright
+    robot within ``env_cfg.goal_reached`` of its goal that no steering copy drives is driven
+    by it, so the fit sees the states of trotting in place.
 
     Returns (observations (N, 25) float32, labels (N,) int64: 0 = fall recovery, 1 = trotting).
     Deterministic in ``seed``.
@@ -198,11 +225,13 @@ def collect(
             env.physics.tilt(), float(env.physics.base_pos()[2]), cfg, env_cfg.target_height
         )
         net = fall_recovery if fallen else trotting
-        if steering is not None and not fallen:
+        if not fallen and (steering is not None or stop is not None):
             gx, gy = (float(v) for v in obs[layout.FIELDS["goal"]])
             bearing = math.degrees(math.atan2(gy, gx))
-            if abs(bearing) > cfg.steer_deg:
+            if steering is not None and abs(bearing) > cfg.steer_deg:
                 net = steering[0] if bearing > 0 else steering[1]
+            elif stop is not None and math.hypot(gx, gy) <= env_cfg.goal_reached:
+                net = stop
         mean = net(torch.from_numpy(obs)[None])[0][0].double().numpy()
         obs_list.append(obs)
         labels.append(0 if fallen else 1)
@@ -405,7 +434,12 @@ def initialise(
             copies, fit = fit_steering_copies(actor, cfg, env_cfg, trotting, seed, trot_goal_m)
             figures |= fit
             steering = copies if cfg.steer_collect else None
-        obs, labels = collect(env_cfg, fall_recovery, trotting, cfg, seed, steering)
+        stop = None
+        if cfg.stop_copy:
+            net, fit = fit_stop_copy(actor, cfg, env_cfg, trotting, seed, trot_goal_m)
+            figures |= fit
+            stop = net if cfg.steer_collect else None
+        obs, labels = collect(env_cfg, fall_recovery, trotting, cfg, seed, steering, stop)
         return figures | fit_skills(actor, obs, labels, cfg, seed, env_cfg.goal_reached)
     return {}
 
@@ -430,13 +464,7 @@ def fit_steering_copies(
     from melacli.train.imitation import ImitationConfig, fit_actor, fit_actor_in_blend
 
     half = actor.n_experts // 2
-    # steer_goal: the co-training task itself; else trotting with the goal ahead of stage 1
-    update: dict[str, Any] = (
-        {} if cfg.steer_goal else {"task": "trotting", "trot_goal_m": trot_goal_m}
-    )
-    if not cfg.steer_hold:
-        update["gait"] = env_cfg.gait.model_copy(update={"heading_gain": 0.0})
-    trot_env = env_cfg.model_copy(update=update)
+    trot_env = _fit_env(cfg, env_cfg, trot_goal_m, cfg.steer_goal)
     icfg = ImitationConfig(samples=cfg.steer_samples)
     out: dict[str, float] = {}
     fitted: list[Any] = []
@@ -459,3 +487,43 @@ def fit_steering_copies(
         out[f"gate_init/steer_{side}_loss_end"] = fit["imitation/loss_end"]
         fitted.append(expert.eval().requires_grad_(False))
     return (fitted[0], fitted[1]), out
+
+
+def _fit_env(cfg: GateInitConfig, env_cfg: EnvConfig, trot_goal_m: float, own: bool) -> EnvConfig:
+    """The env a trotting copy is fitted on: the co-training task itself (``own``), else
+    trotting with the goal ahead of stage 1 (``trot_goal_m``); without ``steer_hold`` the
+    reference has no heading-holding turn."""
+    update: dict[str, Any] = {} if own else {"task": "trotting", "trot_goal_m": trot_goal_m}
+    if not cfg.steer_hold:
+        update["gait"] = env_cfg.gait.model_copy(update={"heading_gain": 0.0})
+    return env_cfg.model_copy(update=update)
+
+
+def fit_stop_copy(
+    actor: Any,
+    cfg: GateInitConfig,
+    env_cfg: EnvConfig,
+    trotting: Any,
+    seed: int,
+    trot_goal_m: float = 0.0,
+) -> tuple[Any, dict[str, float]]:
+    """``stop_copy``: replace trotting copy N/2 + 2 (specialise's near-goal copy) by the
+    trotting expert fitted to the reference trot on the spot (forward stride ``stop_stride``,
+    no turn or spin) on the trotting env of :func:`fit_steering_copies`; returns the fitted
+    network (eval mode, no gradients) and the fit's start and end loss (mean squared action
+    error)."""
+    import copy
+
+    from melacli.train.imitation import ImitationConfig, fit_actor
+
+    slot = actor.n_experts // 2 + 2
+    expert = copy.deepcopy(trotting).train().requires_grad_(True)
+    env = _fit_env(cfg, env_cfg, trot_goal_m, own=False)
+    icfg = ImitationConfig(samples=cfg.steer_samples)
+    fit = fit_actor(expert, icfg, env, seed + slot, stride=cfg.stop_stride)
+    actor.load_expert(slot, expert.net, expert.expert_in.indices, layout.goal_ahead(trot_goal_m))
+    figures = {
+        "gate_init/stop_loss_start": fit["imitation/loss_start"],
+        "gate_init/stop_loss_end": fit["imitation/loss_end"],
+    }
+    return expert.eval().requires_grad_(False), figures
