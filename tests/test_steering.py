@@ -42,6 +42,15 @@ def test_spin_steer_on_the_spot_near_the_goal_full_stride_beyond() -> None:
     assert S.spin_steer(1.0, 1e-4, 0.3, g, 0.7) == (0.0, 0.0, 0.0)
 
 
+def test_spin_stride_is_the_near_goal_references_forward_stride() -> None:
+    """spin_stride replaces only the near-goal stride (0 by default); farther it stays 1."""
+    g = GaitConfig(spin_rate=1.2, spin_deg=30.0, spin_turn=0.5, spin_stride=0.14)
+    stride, turn, spin = S.spin_steer(-math.radians(15), 0.04, 0.3, g, 0.7)
+    assert (stride, turn, spin) == (pytest.approx(0.14), pytest.approx(0.25), pytest.approx(0.6))
+    assert S.spin_steer(-math.radians(15), 1.0, 0.3, g, 0.7) == (1.0, 0.7, 0.0)
+    assert float(S.spin_steer(1.0, 1e-4, 0.3, g, 0.7)[0]) == pytest.approx(0.14)
+
+
 def test_floats_and_arrays_give_the_same_numbers() -> None:
     rng = np.random.default_rng(0)
     yaw = rng.uniform(-4, 4, 50)

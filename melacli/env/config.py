@@ -118,6 +118,14 @@ class GaitConfig(StrictModel):
     spin_turn: float = Field(
         0.5, ge=0.0, le=1.5, description="differential stride of the on-the-spot turn"
     )
+    spin_stride: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="forward stride scale of the on-the-spot reference (0: none; the "
+        "reference at stride 0 walks backwards, 0.08 m/s open loop with the quick gait, and "
+        "0.14 trots in place, as gate_init.stop_stride)",
+    )
     spin_deg: float = Field(
         35.0,
         gt=0.0,

@@ -68,14 +68,14 @@ def spin_steer(
 ) -> tuple[A, A, A]:
     """(stride, turn, spin) of the reference trot (``ReferenceGait.joint_reference``'s
     arguments) with ``env.gait.spin_rate``: within ``goal_reached`` of the goal on the spot
-    (stride 0), f = clip(-error / spin_deg, -1, 1), turn ``spin_turn * f`` and spin
+    (stride ``spin_stride``), f = clip(-error / spin_deg, -1, 1), turn ``spin_turn * f`` and spin
     ``spin_rate * f`` (no turn within :data:`SPIN_MIN_DIST_M`); farther, a full stride turning
     by ``turn`` (:func:`heading_turn`) with no spin."""
     near = dist2 <= goal_reached**2
     f = np.clip(-error / math.radians(gait.spin_deg), -1.0, 1.0)
     f = np.where(dist2 > SPIN_MIN_DIST_M**2, f, 0.0)
     return (
-        np.where(near, 0.0, 1.0),
+        np.where(near, gait.spin_stride, 1.0),
         np.where(near, gait.spin_turn * f, turn),
         np.where(near, gait.spin_rate * f, 0.0),
     )
