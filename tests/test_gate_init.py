@@ -11,6 +11,7 @@ import torch
 
 from melacli.checkpoint import load_policy
 from melacli.nets import build_actor
+from melacli.train import copies
 from melacli.train import gate_init as gi
 from melacli.train.runconfig import load_run_config
 from melacli.train.sac import SAC, SACConfig, gate_balance_loss
@@ -259,7 +260,7 @@ def test_steering_copies_are_fitted_to_the_turning_references(one_torch_thread) 
     for n in range(8):  # the paper's 23 expert inputs: the goal held on course
         actor.load_expert(n, tr.net, tr.expert_in.indices, layout.goal_ahead(ahead))
     g = gi.GateInitConfig(mode="skills", steer=True, steer_turn=1.0, steer_samples=400)
-    (left, right), fit = gi.fit_steering_copies(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
+    (left, right), fit = copies.fit_steering_copies(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
     assert fit["gate_init/steer_left_loss_end"] < fit["gate_init/steer_left_loss_start"]
     bank = actor.experts
     assert not torch.equal(bank.weights[0][4], bank.weights[0][6])
@@ -319,7 +320,7 @@ def test_stop_copy_is_fitted_to_trot_in_place(one_torch_thread) -> None:
     g = gi.GateInitConfig(
         mode="skills", steer=True, specialise=True, stop_copy=True, steer_samples=400
     )
-    stop, fit = gi.fit_stop_copy(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
+    stop, fit = copies.fit_stop_copy(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
     assert fit["gate_init/stop_loss_end"] < fit["gate_init/stop_loss_start"]
     bank = actor.experts.weights[0]
     assert not torch.equal(bank[6], before[6])
@@ -507,7 +508,7 @@ def test_steering_copies_fitted_to_target_followings_own_reference(one_torch_thr
     for n in range(8):
         actor.load_expert(n, tr.net, tr.expert_in.indices, layout.goal_ahead(ahead))
     g = gi.GateInitConfig(mode="skills", steer=True, steer_goal=True, steer_samples=300)
-    _, fit = gi.fit_steering_copies(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
+    _, fit = copies.fit_steering_copies(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
     assert fit["gate_init/steer_left_loss_end"] < fit["gate_init/steer_left_loss_start"]
     bank = actor.experts
     assert not torch.equal(bank.weights[0][4], bank.weights[0][6])
