@@ -449,6 +449,54 @@ def test_on_the_spot_reference_steps_left_and_right_feet_opposite_ways() -> None
     np.testing.assert_allclose(g.joint_references(ph, t, sp, st), one, atol=1e-12)
 
 
+def test_turning_stop_copy_leads_near_the_goal_at_any_bearing() -> None:
+    """near_leads_all (stop_spin): a near goal 90 deg to the left puts 1 - 3 floor on copy 6
+    and floor on the steering copies; a far one to the left keeps the left copy's lead."""
+    from melacli.env import layout
+
+    obs = torch.zeros(2, 25)
+    grav, goal = layout.FIELDS["gravity"], layout.FIELDS["goal"]
+    obs[:, grav] = torch.tensor([0.0, 0.0, -1.0])
+    obs[0, goal] = torch.tensor([0.0, 0.2])  # 0.2 m to the left: near
+    obs[1, goal] = torch.tensor([0.0, 3.0])  # 3 m to the left: far
+    labels = torch.tensor([1, 1])
+    steer = gi.steer_targets(obs[:, goal], labels, 4, 35.0, floor=0.02)
+    plain = gi.specialise_targets(steer, obs, labels, 4, 0.3, 0.02)
+    t = gi.specialise_targets(steer, obs, labels, 4, 0.3, 0.02, near_leads_all=True)
+    assert torch.allclose(t.sum(-1), torch.ones(2))
+    assert t[0, 4:].tolist() == pytest.approx([0.02, 0.02, 0.94, 0.02])
+    assert plain[0, 4:].argmax() == 0  # without it the left copy leads the near turn
+    assert torch.allclose(t[1], plain[1])
+
+
+def test_turning_stop_copy_is_fitted_on_the_near_goal_reference(one_torch_thread) -> None:
+    """stop_spin: the copy in place is fitted on target following's own reference with every
+    goal near (on the spot, turning towards it): the loss falls and only slot 6 moves."""
+    from melacli.env import layout
+    from melacli.interface import policy_trot_goal
+
+    cfg = load_run_config("cotrain", "quick").env
+    tr, blob = load_policy("trotting")
+    ahead = policy_trot_goal(blob)
+    actor = build_actor("mela", n_experts=8, seed=6)
+    for n in range(8):
+        actor.load_expert(n, tr.net, tr.expert_in.indices, layout.goal_ahead(ahead))
+    before = [w.clone() for w in actor.experts.weights[0]]
+    g = gi.GateInitConfig(
+        mode="skills",
+        steer=True,
+        specialise=True,
+        stop_copy=True,
+        stop_spin=1.0,
+        steer_samples=300,
+    )
+    _, fit = copies.fit_stop_copy(actor, g, cfg, tr, seed=0, trot_goal_m=ahead)
+    assert fit["gate_init/stop_loss_end"] < fit["gate_init/stop_loss_start"]
+    bank = actor.experts.weights[0]
+    assert not torch.equal(bank[6], before[6])
+    assert all(torch.equal(bank[n], before[n]) for n in (0, 1, 2, 3, 4, 5, 7))
+
+
 def test_specialise_targets_seed_one_copy_per_skill() -> None:
     """Fallen rows: copy 0 upside down, 1 on a side, 2 otherwise (floor elsewhere); upright
     rows: the steering copies keep their shares, copy 6 leads near the goal, 7 farther."""

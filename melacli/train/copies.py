@@ -82,14 +82,24 @@ def fit_stop_copy(
 ) -> tuple[Any, dict[str, float]]:
     """``stop_copy``: replace trotting copy N/2 + 2 (specialise's near-goal copy) by the
     trotting expert fitted to the reference trot on the spot (forward stride ``stop_stride``,
-    no turn or spin) on the trotting env of :func:`fit_steering_copies`; returns the fitted
+    no turn or spin) on the trotting env of :func:`fit_steering_copies`; with ``stop_spin``
+    instead on target following's own reference with every goal near (turning towards it on
+    the spot, ``env.gait.spin_rate`` = ``stop_spin``, ``spin_stride`` = ``stop_stride``;
+    the copy reads the goal, as with ``steer_goal``); returns the fitted
     network (eval mode, no gradients) and the fit's start and end loss (mean squared action
     error)."""
     slot = actor.n_experts // 2 + 2
     expert = copy.deepcopy(trotting).train().requires_grad_(True)
-    env = _fit_env(cfg, env_cfg, trot_goal_m, own=False)
-    icfg = ImitationConfig(samples=cfg.steer_samples)
-    fit = fit_actor(expert, icfg, env, seed + slot, stride=cfg.stop_stride)
+    if cfg.stop_spin > 0:  # target following's own reference, turning on the spot near goals
+        gait = env_cfg.gait.model_copy(
+            update={"spin_rate": cfg.stop_spin, "spin_stride": cfg.stop_stride}
+        )
+        env = env_cfg.model_copy(update={"goal_near_share": 1.0, "gait": gait})
+        fit = fit_actor(expert, ImitationConfig(samples=cfg.steer_samples), env, seed + slot)
+    else:
+        env = _fit_env(cfg, env_cfg, trot_goal_m, own=False)
+        icfg = ImitationConfig(samples=cfg.steer_samples)
+        fit = fit_actor(expert, icfg, env, seed + slot, stride=cfg.stop_stride)
     actor.load_expert(slot, expert.net, expert.expert_in.indices, layout.goal_ahead(trot_goal_m))
     figures = {
         "gate_init/stop_loss_start": fit["imitation/loss_start"],

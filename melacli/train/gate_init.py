@@ -131,6 +131,15 @@ class GateInitConfig(StrictModel):
         "(the reference replayed open loop with the quick gait for 12 s: stride 0 walks back "
         "0.9-1.05 m, 0.14 moves -0.02 to +0.08 m; stride 1 goes 6.5-6.7 m)",
     )
+    stop_spin: float = Field(
+        0.0,
+        ge=0,
+        le=3.0,
+        description="with stop_copy: the copy in place also turns towards the goal, fitted on "
+        "target following's own reference near the goal (env.gait.spin_rate = this, "
+        "spin_stride = stop_stride), and it leads at any bearing within env.goal_reached "
+        "(the steering copies at steer_floor there); 0: it trots straight in place",
+    )
     steer_samples: int = Field(
         20_000, ge=1, le=2_000_000, description="states of each steering copy's fit"
     )
@@ -210,7 +219,8 @@ def collect(
     trotting expert, so the fit also sees the states of turning (yaw rates, sideways steps)
     that the gate will meet once it steers. With ``stop`` (the on-the-spot copy), an upright
     robot within ``env_cfg.goal_reached`` of its goal that no steering copy drives is driven
-    by it, so the fit sees the states of trotting in place.
+    by it (with ``stop_spin``, steering or not), so the fit sees the states of trotting in
+    place.
 
     Returns (observations (N, 25) float32, labels (N,) int64: 0 = fall recovery, 1 = trotting).
     Deterministic in ``seed``.
@@ -231,9 +241,12 @@ def collect(
         if not fallen and (steering is not None or stop is not None):
             gx, gy = (float(v) for v in obs[layout.FIELDS["goal"]])
             bearing = math.degrees(math.atan2(gy, gx))
-            if steering is not None and abs(bearing) > cfg.steer_deg:
+            near = stop is not None and math.hypot(gx, gy) <= env_cfg.goal_reached
+            if near and cfg.stop_spin > 0:  # the copy in place turns: it leads near the goal
+                net = stop
+            elif steering is not None and abs(bearing) > cfg.steer_deg:
                 net = steering[0] if bearing > 0 else steering[1]
-            elif stop is not None and math.hypot(gx, gy) <= env_cfg.goal_reached:
+            elif near:
                 net = stop
         mean = net(torch.from_numpy(obs)[None])[0][0].double().numpy()
         obs_list.append(obs)
@@ -312,13 +325,16 @@ def specialise_targets(
     half: int,
     goal_reached: float,
     floor: float,
+    near_leads_all: bool = False,
 ) -> torch.Tensor:
     """(B, N) fit targets seeded by skill from ``steer`` (:func:`steer_targets`'s, (B, N)) and
     the states ``obs`` (B, 25): fallen rows put ``1 - (half - 1) * floor`` on copy 0 when
     upside down (g_z > ``UPSIDE_DOWN_GZ``), copy 1 on a side (|g_y| > ``ON_SIDE_GY``), else
     copy 2, and ``floor`` on the others; upright rows keep the steering copies' shares and give
     what is left to trotting copy ``half + 2`` within ``goal_reached`` (m) of the goal and
-    ``half + 3`` farther (``floor`` to the other). Needs ``half == 4``."""
+    ``half + 3`` farther (``floor`` to the other); with ``near_leads_all`` (``stop_spin``)
+    copy ``half + 2`` also takes the steering copies' shares near the goal (``floor`` each).
+    Needs ``half == 4``."""
     g = obs[:, layout.FIELDS["gravity"]]
     lead = torch.where(
         g[:, 2] > UPSIDE_DOWN_GZ,
@@ -333,6 +349,10 @@ def specialise_targets(
     rest = 1.0 - up[:, 0] - up[:, 1]
     goal = obs[:, layout.FIELDS["goal"]]
     near = goal.square().sum(-1) <= goal_reached**2
+    if near_leads_all:
+        for k in (0, 1):
+            up[:, k] = torch.where(near, torch.full_like(rest, floor), up[:, k])
+        rest = 1.0 - up[:, 0] - up[:, 1]
     up[:, 2] = torch.where(near, rest - floor, torch.full_like(rest, floor)).clamp_min(0.0)
     up[:, 3] = torch.where(near, torch.full_like(rest, floor), rest - floor).clamp_min(0.0)
     up = up / up.sum(-1, keepdim=True)
@@ -381,7 +401,9 @@ def fit_skills(
                         f"gate_init.specialise: needs 8 experts (got {2 * half}); set "
                         "experts=8 or gate_init.specialise=false"
                     )
-                target = specialise_targets(target, x, y, half, goal_reached, cfg.steer_floor)
+                target = specialise_targets(
+                    target, x, y, half, goal_reached, cfg.steer_floor, cfg.stop_spin > 0
+                )
         else:
             target = skill_targets(actor.gate_weights(x), y, half)
 
