@@ -13,6 +13,7 @@ from melacli.checkpoint import load_policy
 from melacli.nets import build_actor
 from melacli.train import copies
 from melacli.train import gate_init as gi
+from melacli.train import gate_targets as gt
 from melacli.train.runconfig import load_run_config
 from melacli.train.sac import SAC, SACConfig, gate_balance_loss
 
@@ -42,7 +43,7 @@ def test_uniform_gate_gives_every_expert_one_nth() -> None:
 def test_skill_targets_keep_the_random_split_inside_the_chosen_group() -> None:
     alpha0 = torch.tensor([[0.1, 0.1, 0.1, 0.2, 0.1, 0.1, 0.2, 0.1]] * 2)
     labels = torch.tensor([0, 1])
-    t = gi.skill_targets(alpha0, labels, 4)
+    t = gt.skill_targets(alpha0, labels, 4)
     assert torch.allclose(t[0], torch.tensor([0.2, 0.2, 0.2, 0.4, 0, 0, 0, 0]))
     assert torch.allclose(t[1], torch.tensor([0, 0, 0, 0, 0.2, 0.2, 0.4, 0.2]))
 
@@ -75,7 +76,7 @@ def test_skills_fit_routes_fallen_states_to_the_fall_recovery_copies(one_torch_t
     assert fit["gate_init/entropy"] > 1.2  # ~log 4: spread over the group's four copies
     with torch.no_grad():
         alpha = actor.gate_weights(torch.from_numpy(obs))
-    grp = gi.group_weights(alpha, 4)
+    grp = gt.group_weights(alpha, 4)
     assert float(grp[torch.from_numpy(labels) == 0, 0].mean()) > 0.75
     assert float(grp[torch.from_numpy(labels) == 1, 1].mean()) > 0.9
 
@@ -128,12 +129,12 @@ def test_cotrain_presets_choose_their_gate_init() -> None:
 
 def test_steer_split_leads_left_and_right() -> None:
     goal = torch.tensor([[0.0, 2.0], [2.0, 0.0], [0.0, -2.0]])  # left, ahead, right
-    s = gi.steer_split(goal, 4, 20.0)
+    s = gt.steer_split(goal, 4, 20.0)
     assert torch.allclose(s.sum(-1), torch.ones(3))
     assert s[0].argmax() == 0 and s[0, 0] > 0.6
     assert s[2].argmax() == 1 and s[2, 1] > 0.6
     assert s[1, 0] == pytest.approx(float(s[1, 1])) and s[1, 0] < 0.25  # ahead: neither leads
-    t = gi.steer_targets(goal, torch.tensor([0, 1, 1]), 4, 20.0)
+    t = gt.steer_targets(goal, torch.tensor([0, 1, 1]), 4, 20.0)
     assert torch.allclose(t[0, 4:], torch.zeros(4)) and torch.allclose(t[1, :4], torch.zeros(4))
 
 
@@ -419,8 +420,8 @@ def test_spin_reference_sweeps_the_feet_sideways_through_the_hip_roll() -> None:
 
 def test_steer_split_width_and_floor() -> None:
     goal = torch.tensor([[2.0, 0.0], [1.0, 1.0]])  # ahead, 45 deg left
-    wide = gi.steer_split(goal, 4, 20.0, width_deg=10.0, floor=0.05)
-    sharp = gi.steer_split(goal, 4, 20.0, width_deg=5.0, floor=0.02)
+    wide = gt.steer_split(goal, 4, 20.0, width_deg=10.0, floor=0.05)
+    sharp = gt.steer_split(goal, 4, 20.0, width_deg=5.0, floor=0.02)
     # ahead: floor + 0.8 (0.83) * sigmoid(-20 / width)
     assert float(wide[0, 0]) == pytest.approx(0.05 + 0.8 / (1 + math.exp(2.0)), abs=1e-6)
     assert float(sharp[0, 0]) == pytest.approx(0.02 + 0.83 / (1 + math.exp(4.0)), abs=1e-6)
@@ -460,9 +461,9 @@ def test_turning_stop_copy_leads_near_the_goal_at_any_bearing() -> None:
     obs[0, goal] = torch.tensor([0.0, 0.2])  # 0.2 m to the left: near
     obs[1, goal] = torch.tensor([0.0, 3.0])  # 3 m to the left: far
     labels = torch.tensor([1, 1])
-    steer = gi.steer_targets(obs[:, goal], labels, 4, 35.0, floor=0.02)
-    plain = gi.specialise_targets(steer, obs, labels, 4, 0.3, 0.02)
-    t = gi.specialise_targets(steer, obs, labels, 4, 0.3, 0.02, near_leads_all=True)
+    steer = gt.steer_targets(obs[:, goal], labels, 4, 35.0, floor=0.02)
+    plain = gt.specialise_targets(steer, obs, labels, 4, 0.3, 0.02)
+    t = gt.specialise_targets(steer, obs, labels, 4, 0.3, 0.02, near_leads_all=True)
     assert torch.allclose(t.sum(-1), torch.ones(2))
     assert t[0, 4:].tolist() == pytest.approx([0.02, 0.02, 0.94, 0.02])
     assert plain[0, 4:].argmax() == 0  # without it the left copy leads the near turn
@@ -512,8 +513,8 @@ def test_specialise_targets_seed_one_copy_per_skill() -> None:
     obs[3, goal] = torch.tensor([0.2, 0.0])  # ahead within 0.3 m
     obs[4, goal] = torch.tensor([3.0, 0.0])  # ahead, far
     labels = torch.tensor([0, 0, 0, 1, 1])
-    steer = gi.steer_targets(obs[:, goal], labels, 4, 35.0, floor=0.02)
-    t = gi.specialise_targets(steer, obs, labels, 4, 0.3, 0.02)
+    steer = gt.steer_targets(obs[:, goal], labels, 4, 35.0, floor=0.02)
+    t = gt.specialise_targets(steer, obs, labels, 4, 0.3, 0.02)
     assert torch.allclose(t.sum(-1), torch.ones(5))
     assert t[:, :4].argmax(-1)[:3].tolist() == [0, 1, 2]
     assert float(t[0, 0]) == pytest.approx(0.94) and float(t[0, 3]) == pytest.approx(0.02)

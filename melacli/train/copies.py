@@ -90,15 +90,15 @@ def fit_stop_copy(
     error)."""
     slot = actor.n_experts // 2 + 2
     expert = copy.deepcopy(trotting).train().requires_grad_(True)
+    icfg = ImitationConfig(samples=cfg.steer_samples)
     if cfg.stop_spin > 0:  # target following's own reference, turning on the spot near goals
         gait = env_cfg.gait.model_copy(
             update={"spin_rate": cfg.stop_spin, "spin_stride": cfg.stop_stride}
         )
         env = env_cfg.model_copy(update={"goal_near_share": 1.0, "gait": gait})
-        fit = fit_actor(expert, ImitationConfig(samples=cfg.steer_samples), env, seed + slot)
+        fit = fit_actor(expert, icfg, env, seed + slot)
     else:
         env = _fit_env(cfg, env_cfg, trot_goal_m, own=False)
-        icfg = ImitationConfig(samples=cfg.steer_samples)
         fit = fit_actor(expert, icfg, env, seed + slot, stride=cfg.stop_stride)
     actor.load_expert(slot, expert.net, expert.expert_in.indices, layout.goal_ahead(trot_goal_m))
     figures = {
