@@ -2,7 +2,8 @@
 
 The paper names eight fundamental motor skills but does not say how a state was assigned to one;
 mela labels every policy step with the first rule below that holds (thresholds are the named
-constants of this module; g is the unit gravity vector in the body frame, [0, 0, -1] upright):
+constants of this module, the two gravity ones shared with the gate fit from
+:mod:`melacli.env.layout`; g is the unit gravity vector in the body frame, [0, 0, -1] upright):
 
 ====  =====================  ===================================================================
 #     skill                  rule (first match wins)
@@ -28,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from melacli.env import layout
+from melacli.env.layout import LATERAL_GY, UPSIDE_DOWN_GZ  # back righting, lateral rolling
 
 SKILLS = (
     "back_righting",
@@ -42,10 +44,6 @@ SKILLS = (
 """The eight motor skills in the paper's order (i-viii); a label is an index into this."""
 ROMAN = ("I", "II", "III", "IV", "V", "VI", "VII", "VIII")
 
-UPSIDE_DOWN_GZ = 0.0
-"""g_z above this: upside down (tilt over 90 deg) -> back righting."""
-LATERAL_GY = 0.7
-"""|g_y| above this: on a side -> lateral rolling."""
 POSTURE_TILT_DEG = 30.0
 """Tilt (deg) above this, not on the back or side -> posture control."""
 POSTURE_HEIGHT_M = 0.384

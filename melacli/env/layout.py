@@ -46,6 +46,13 @@ GATE_INDEX = np.concatenate([np.arange(FIELDS[f].start, FIELDS[f].stop) for f in
 GATE_DIM = int(GATE_INDEX.size)
 JOINT_POS_SLICE = FIELDS["joint_pos"]
 
+UPSIDE_DOWN_GZ = 0.0
+"""The gravity field's z above this: upside down (the body's up axis below the horizon, tilt
+over 90 deg). Shared by the analysis' back-righting rule and the gate fit's specialisation."""
+LATERAL_GY = 0.7
+"""The gravity field's |y| above this: lying on a side (roll beyond about 45 deg). Shared by
+the analysis' lateral-rolling rule and the gate fit's specialisation."""
+
 
 def index_of(fields: tuple[str, ...] | list[str]) -> list[int]:
     """Observation indices of ``fields``, in layout order whatever the order given.

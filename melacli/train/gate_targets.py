@@ -15,6 +15,7 @@ from __future__ import annotations
 import torch
 
 from melacli.env import layout
+from melacli.env.layout import LATERAL_GY, UPSIDE_DOWN_GZ
 
 
 def group_weights(alpha: torch.Tensor, half: int) -> torch.Tensor:
@@ -69,12 +70,6 @@ def steer_targets(
     return torch.cat([torch.where(fr, split, zero), torch.where(fr, zero, split)], -1)
 
 
-UPSIDE_DOWN_GZ = 0.0
-"""``specialise``: body-frame gravity z above this is upside down (the analysis' back righting)."""
-ON_SIDE_GY = 0.7
-"""``specialise``: |body-frame gravity y| above this is lying on a side (lateral rolling)."""
-
-
 def specialise_targets(
     steer: torch.Tensor,
     obs: torch.Tensor,
@@ -86,7 +81,7 @@ def specialise_targets(
 ) -> torch.Tensor:
     """(B, N) fit targets seeded by skill from ``steer`` (:func:`steer_targets`'s, (B, N)) and
     the states ``obs`` (B, 25): fallen rows put ``1 - (half - 1) * floor`` on copy 0 when
-    upside down (g_z > ``UPSIDE_DOWN_GZ``), copy 1 on a side (|g_y| > ``ON_SIDE_GY``), else
+    upside down (g_z > ``UPSIDE_DOWN_GZ``), copy 1 on a side (|g_y| > ``LATERAL_GY``), else
     copy 2, and ``floor`` on the others; upright rows keep the steering copies' shares and give
     what is left to trotting copy ``half + 2`` within ``goal_reached`` (m) of the goal and
     ``half + 3`` farther (``floor`` to the other); with ``near_leads_all`` (``stop_spin``)
@@ -97,7 +92,7 @@ def specialise_targets(
         g[:, 2] > UPSIDE_DOWN_GZ,
         torch.zeros_like(labels),
         torch.where(
-            g[:, 1].abs() > ON_SIDE_GY, torch.ones_like(labels), 2 * torch.ones_like(labels)
+            g[:, 1].abs() > LATERAL_GY, torch.ones_like(labels), 2 * torch.ones_like(labels)
         ),
     )
     fallen = torch.full((len(obs), half), floor)
