@@ -548,7 +548,7 @@ def test_steering_copies_fitted_to_target_followings_own_reference(one_torch_thr
     first, _ = env.reset(seed=3, options={"pose": "gait"})
     np.testing.assert_array_equal(obs[0], first)
     stride, turn, spin = env.reference_steer()
-    assert stride == 0.0  # the goal starts 0.15-0.3 m away: on the spot
+    assert stride == quick.gait.spin_stride  # the goal starts 0.15-0.3 m away: on the spot
     q = env.gait.joint_reference(env.phase + 0.08 / env.gait.period, turn, spin, stride)
     np.testing.assert_allclose(target[0], np.clip(env.action_map.to_action(q), -0.995, 0.995))
     tr, blob = load_policy("trotting")
