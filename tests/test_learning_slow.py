@@ -92,10 +92,12 @@ def test_quick_cotrain_preset_keeps_the_gate_spread_and_gets_up_and_trots(tmp_pa
     flat = evaluate(
         "flat", str(res.run_dir), 4, 1, 0, ["pose=prone", "episode_s=12"], tmp_path / "eval"
     ).summary["scenarios"]["flat"]
-    # this preset's seed-0 run (co-nA, at 35b6400) in these 4 episodes: posture restored in
-    # 0.24 s, trotting resumed 0.52-1.2 s later, upright at the end, 0.35-0.40 m/s; its gate
-    # ended at entropy 1.02 of 2.08 nats, top share 0.56 (the policy shipped before, the old
-    # preset at 865da16: restored in 1.7-3.2 s, 0.09-0.13 m/s)
+    # this preset's seed-0 run at e6ab1e1 (the turning-copy recipe, 75k samples): gate entropy
+    # 0.42 of 2.08 nats, top share 0.89 (seed 2, the shipped mela: 0.51, 0.86), and in these 4
+    # episodes posture restored in 0.20-0.24 s, trotting 0.40-1.08 s later, upright at the end,
+    # 0.14, 0.34, 0.35, 0.36 m/s (3 of 4 at >= 0.15: at the threshold); the preset
+    # before it (co-nA, at 35b6400, 150k) restored posture in these 4 episodes in 0.24 s and
+    # trotted 0.52-1.2 s later at 0.35-0.40 m/s, its gate at 1.02 nats, top share 0.56
     ok = [
         e["restore_s"] is not None
         and e["resume_s"] is not None
