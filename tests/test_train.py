@@ -576,6 +576,44 @@ def test_cotrain_init_continues_a_gated_policy_and_checks_its_shape(tmp_path: Pa
         )
 
 
+def test_cotrain_init_trains_in_the_continued_policys_env_unless_told_otherwise(
+    tmp_path: Path,
+) -> None:
+    """With ``init`` the env resolves from the continued policy's recorded training env
+    (``init_env = "continued"``): its settings carry over, ``--set`` still wins, the goal cap
+    recorded in its observation layout is kept, and ``init_env=defaults`` gives the stage's
+    defaults. A stage-1 policy is refused in one line."""
+    import torch
+
+    from melacli.checkpoint import atomic_torch_save
+
+    fall = shared_run("fall-recovery")
+    trot = shared_run("trotting", SHORT)
+    first = tmp_path / "co"
+    cotrain(
+        tiny_cfg("cotrain", "experts=4", SHORT, "env.goal_speed=0.7", "env.gait.spin_rate=1.3"),
+        fall,
+        trot,
+        tmp_path,
+        first,
+    )
+    default = tiny_cfg("cotrain", "experts=4", SHORT)
+    assert default.env.goal_speed != 0.7 and default.env.gait.spin_rate != 1.3
+    more = tiny_cfg("cotrain", "experts=4", SHORT, f'init="{first}"')
+    assert more.env.goal_speed == 0.7 and more.env.gait.spin_rate == 1.3
+    told = tiny_cfg("cotrain", "experts=4", SHORT, f'init="{first}"', "env.goal_speed=0.2")
+    assert told.env.goal_speed == 0.2 and told.env.gait.spin_rate == 1.3
+    fresh = tiny_cfg("cotrain", "experts=4", SHORT, f'init="{first}"', "init_env=defaults")
+    assert fresh.env == default.env
+    blob = torch.load(first / "policy.pt", weights_only=False)
+    blob["meta"]["observation"]["goal_obs_max_m"] = 1.5  # as ``ship amend --goal-obs-max``
+    atomic_torch_save(tmp_path / "capped.pt", blob)
+    capped = tiny_cfg("cotrain", "experts=4", SHORT, f'init="{tmp_path / "capped.pt"}"')
+    assert capped.env.goal_obs_max_m == 1.5 and capped.env.goal_speed == 0.7
+    with pytest.raises(MelaError, match="--init: .* holds a 'expert' policy, not a gated one"):
+        tiny_cfg("cotrain", "experts=4", SHORT, f'init="{fall}"')
+
+
 def test_cotrain_init_carry_starts_from_the_runs_critics_temperature_and_replay(
     tmp_path: Path,
 ) -> None:

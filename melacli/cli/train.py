@@ -106,7 +106,8 @@ def cotrain(
         Path | None,
         typer.Option(
             help="continue this gated policy (run, file or shipped name, e.g. mela) under the "
-            "new config instead of starting from the stage-1 experts"
+            "new config instead of starting from the stage-1 experts; the env starts as the "
+            "one it was trained in (--set init_env=defaults: the stage defaults)"
         ),
     ] = None,
     device: DeviceOpt = None,
@@ -126,7 +127,7 @@ def cotrain(
                 extra.append(f'architecture="{architecture}"')
             if experts is not None:
                 extra.append(f"experts={experts}")
-            cfg = load_run_config("cotrain", preset, extra)
+            cfg = load_run_config("cotrain", preset, extra, init=init)
             res = runner.cotrain(  # type: ignore[arg-type]
                 cfg, fall_recovery, trotting, runs, out, device, update, init=init
             )

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import Field, field_validator
@@ -13,6 +14,7 @@ from pydantic import Field, field_validator
 from melacli.config import StrictModel, build_config, split_names
 from melacli.env.config import EnvConfig
 from melacli.env.tasks import default_env_config_dict
+from melacli.errors import MelaError
 from melacli.train.gate_init import GateInitConfig
 from melacli.train.imitation import ImitationConfig
 from melacli.train.sacconfig import SACConfig
@@ -94,6 +96,13 @@ class CotrainConfig(StrictModel):
         description="continue this gated policy (run folder, policy file or shipped name such "
         "as mela) instead of building one from the stage-1 experts; --init overrides it",
     )
+    init_env: Literal["continued", "defaults"] = Field(
+        "continued",
+        description="with init: the env the preset and --set change; continued (default): the "
+        "continued policy's training env as its file records it, with the goal cap it acts "
+        "under (observation.goal_obs_max_m), so a preset names only what it changes; defaults: "
+        "the stage's defaults, as a fresh co-training (before 2026-12-24)",
+    )
     init_carry: tuple[Literal["critics", "temperature", "replay"], ...] = Field(
         (),
         description="with init a run folder (its checkpoint.pt): the learner state to carry "
@@ -125,14 +134,55 @@ def stage_task(stage: str) -> str:
 
 
 def load_run_config(
-    stage: str, preset: str | None = "paper", overrides: list[str] | None = None
+    stage: str,
+    preset: str | None = "paper",
+    overrides: list[str] | None = None,
+    init: str | Path | None = None,
 ) -> PretrainConfig | CotrainConfig:
-    """Resolve ``stage`` defaults <- preset <- ``--set`` overrides into a validated config."""
+    """Resolve ``stage`` defaults <- preset <- ``--set`` overrides into a validated config.
+
+    A co-training that continues a gated policy (``init``, or the config's own ``init``) with
+    ``init_env = "continued"`` resolves again from that policy's training env instead of the
+    stage defaults (:func:`continued_env`): a continuation trains in the environment its policy
+    learned in, changed only where the preset or ``--set`` says."""
     base: dict[str, Any] = {"env": default_env_config_dict(stage_task(stage))}
     model = CotrainConfig if stage == "cotrain" else PretrainConfig
     cfg = build_config(model, preset, overrides, stage=stage, base=base)
+    if isinstance(cfg, CotrainConfig):
+        source = init if init is not None else cfg.init
+        if source is not None and cfg.init_env == "continued":
+            base = {"env": continued_env(source)}
+            cfg = build_config(model, preset, overrides, stage=stage, base=base)
     if cfg.env.task != stage_task(stage):
-        from melacli.errors import MelaError
-
         raise MelaError(f"env.task: must be '{stage_task(stage)}' for {stage}")
     return cfg
+
+
+def continued_env(init: str | Path) -> dict[str, Any]:
+    """The env a gated policy ``init`` (run folder, policy file or shipped name) was trained in,
+    from its file's resolved config, with ``goal_obs_max_m`` set to the goal cap its
+    observation layout records (``ship amend --goal-obs-max`` sets that after training)."""
+    from melacli.checkpoint import load_policy
+    from melacli.env.config import upgrade_env_dict
+
+    try:
+        _, blob = load_policy(init)
+    except MelaError as e:
+        raise MelaError(f"--init: {e}") from None
+    arch = (blob.get("actor_spec") or {}).get("arch")
+    if arch not in ("mela", "moe"):
+        raise MelaError(
+            f"--init: {init} holds a '{arch}' policy, not a gated one; continue a co-trained "
+            "(mela or moe) policy, or start from the stage-1 experts without --init"
+        )
+    env = (blob.get("config") or {}).get("env")
+    if not isinstance(env, dict):
+        raise MelaError(
+            f"init: {init} records no training env to continue in; "
+            "set init_env=defaults to start from the stage defaults"
+        )
+    env = upgrade_env_dict(env)
+    cap = ((blob.get("meta") or {}).get("observation") or {}).get("goal_obs_max_m")
+    if cap:
+        env["goal_obs_max_m"] = float(cap)
+    return env
