@@ -164,6 +164,7 @@ def continued_env(init: str | Path) -> dict[str, Any]:
     observation layout records (``ship amend --goal-obs-max`` sets that after training)."""
     from melacli.checkpoint import load_policy
     from melacli.env.config import upgrade_env_dict
+    from melacli.interface import policy_goal_obs_max
 
     try:
         _, blob = load_policy(init)
@@ -182,7 +183,5 @@ def continued_env(init: str | Path) -> dict[str, Any]:
             "set init_env=defaults to start from the stage defaults"
         )
     env = upgrade_env_dict(env)
-    cap = ((blob.get("meta") or {}).get("observation") or {}).get("goal_obs_max_m")
-    if cap:
-        env["goal_obs_max_m"] = float(cap)
+    env["goal_obs_max_m"] = policy_goal_obs_max(blob)
     return env
