@@ -166,16 +166,16 @@ def test_robust_preset_continues_the_shipped_mela_policy() -> None:
     from melacli.train.stages import continued_actor
 
     cfg = load_run_config("cotrain", "robust")
-    _, blob = load_policy("mela")
+    shipped, blob = load_policy("mela")
     trained = dict(blob["config"]["env"])  # the env the shipped policy learned in ...
     mine = cfg.env.model_dump(mode="json")
     for key in ("randomize", "motor", "goal_obs_max_m"):  # ... but for what the preset changes
-        trained.pop(key), mine.pop(key)
+        trained.pop(key)
+        mine.pop(key)
     assert mine == trained
     assert cfg.env.goal_obs_max_m == blob["meta"]["observation"]["goal_obs_max_m"] == 1.5
     actor, meta = continued_actor(cfg, Path(cfg.init or "mela"))
     assert meta["init"]["gate"] == "continued"
-    shipped, _ = load_policy("mela")
     obs = torch.randn(5, layout.OBS_DIM, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         a, b = actor(obs), shipped(obs)
