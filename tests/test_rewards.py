@@ -122,6 +122,13 @@ HAND: list[tuple[str, dict, float]] = [
     ("heading", {"goal_dir_body": None}, 0.0),
     ("goal_position", {"goal_xy": np.array([3.0, 4.0])}, E(-0.74 * 25.0)),
     ("goal_position", {"goal_xy": None}, 0.0),
+    # env.goal_position_radius: 5 m away, 1 m of it inside the radius; nearer than it: 1
+    (
+        "goal_position",
+        {"goal_xy": np.array([3.0, 4.0]), "goal_position_radius": 1.0},
+        E(-0.74 * 16.0),
+    ),
+    ("goal_position", {"goal_xy": np.array([0.1, 0.2]), "goal_position_radius": 0.3}, 1.0),
     ("foot_stumble", {"foot_stumbles": np.array([False, True, False, False])}, 0.75),
     ("foot_stumble", {"foot_stumbles": np.ones(4, dtype=bool)}, 0.0),
     ("foot_stumble", {"foot_stumbles": None}, 1.0),  # not computed: no stumble

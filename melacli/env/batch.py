@@ -547,6 +547,7 @@ class BatchStepper:
             s.goal_dir_body = self._goal_dir_body(rot, base_xy)
         if "goal_position" in w:
             s.goal_xy = self._goal
+            s.goal_position_radius = self.cfg.goal_position_radius
         return s
 
     def _ground_under(self, base_xy: np.ndarray, feet: bool) -> np.ndarray:

@@ -58,6 +58,7 @@ class BatchRewardInputs:
     goal_xy: np.ndarray | None = None  # (n, 2) m
     yaw_rate_target: np.ndarray | None = None  # (n,) rad/s; None: 0 (the paper)
     yaw_rate_alpha: float = ALPHA["yaw_velocity"]  # 1/(rad/s)^2 (``env.yaw_rate_alpha``)
+    goal_position_radius: float = 0.0  # m (``env.goal_position_radius``; the paper: 0)
     foot_stumbles: np.ndarray | None = None  # (n, 4) bool, feet against a face
 
 
@@ -131,7 +132,12 @@ def heading(s: BatchRewardInputs) -> np.ndarray:
 
 
 def goal_position(s: BatchRewardInputs) -> np.ndarray:
-    return phi(_need(s.goal_xy, "goal_xy"), s.base_xy, ALPHA["goal_position"])
+    """phi of the distance to the goal beyond ``goal_position_radius`` (m), per row."""
+    goal = _need(s.goal_xy, "goal_xy")
+    if s.goal_position_radius <= 0:
+        return phi(goal, s.base_xy, ALPHA["goal_position"])
+    d = np.linalg.norm(goal - s.base_xy, axis=-1)
+    return phi(np.maximum(d - s.goal_position_radius, 0.0), 0.0, ALPHA["goal_position"])
 
 
 def foot_stumble(s: BatchRewardInputs) -> np.ndarray:

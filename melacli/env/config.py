@@ -394,6 +394,14 @@ class EnvConfig(StrictModel):
     goal_reached: float = Field(
         0.3, ge=0, description="within this distance the desired velocity is the goal's own (m)"
     )
+    goal_position_radius: float = Field(
+        0.0,
+        ge=0.0,
+        le=5.0,
+        description="the goal_position term scores the distance beyond this radius (m): 1 "
+        "anywhere within it, so a robot at a near goal gains nothing by walking onto it "
+        "(where the goal has no bearing to turn to); 0: the distance itself (the paper)",
+    )
     yaw_rate_gain: float = Field(
         0.0,
         ge=0.0,

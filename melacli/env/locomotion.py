@@ -452,6 +452,7 @@ class LocomotionEnv(gym.Env):
             goal_xy=self.goal if "goal_position" in w else None,
             yaw_rate_target=self.desired_yaw_rate() if "yaw_velocity" in w else 0.0,
             yaw_rate_alpha=self.cfg.yaw_rate_alpha,
+            goal_position_radius=self.cfg.goal_position_radius,
             foot_stumbles=p.foot_stumbles(self._stumble_cos) if "foot_stumble" in w else None,
         )
 

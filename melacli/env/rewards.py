@@ -71,6 +71,7 @@ class RewardInputs:
     goal_xy: np.ndarray | None = None  # (2,)
     yaw_rate_target: float = 0.0  # rad/s, world z (``env.yaw_rate_gain``; the paper: 0)
     yaw_rate_alpha: float = ALPHA["yaw_velocity"]  # 1/(rad/s)^2 (``env.yaw_rate_alpha``)
+    goal_position_radius: float = 0.0  # m (``env.goal_position_radius``; the paper: 0)
     foot_stumbles: np.ndarray | None = None  # (4,) bool, feet against a face (``env.stumble_deg``)
 
 
@@ -141,9 +142,14 @@ def heading(s: RewardInputs) -> float:
 
 
 def goal_position(s: RewardInputs) -> float:
+    """phi of the distance to the goal beyond ``goal_position_radius`` (m), so 1 within it
+    (table S3 with radius 0: the distance itself)."""
     if s.goal_xy is None:
         return 0.0
-    return phi(s.goal_xy, s.base_xy, ALPHA["goal_position"])
+    if s.goal_position_radius <= 0:
+        return phi(s.goal_xy, s.base_xy, ALPHA["goal_position"])
+    d = math.hypot(float(s.goal_xy[0] - s.base_xy[0]), float(s.goal_xy[1] - s.base_xy[1]))
+    return phi(max(d - s.goal_position_radius, 0.0), 0.0, ALPHA["goal_position"])
 
 
 def foot_stumble(s: RewardInputs) -> float:
