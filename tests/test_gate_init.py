@@ -3,6 +3,7 @@ load-balancing loss."""
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -15,7 +16,7 @@ from melacli.train import copies
 from melacli.train import gate_init as gi
 from melacli.train import gate_targets as gt
 from melacli.train.runconfig import load_run_config
-from melacli.train.sac import SAC, SACConfig, gate_balance_loss
+from melacli.train.sac import SAC, SACConfig, gate_balance_loss, gate_prior_loss
 
 
 def _mela(seed: int = 0, arch: str = "mela"):
@@ -90,6 +91,37 @@ def test_gate_balance_loss_values() -> None:
     # per-sample one-hot but balanced over the batch: no penalty
     eye = torch.eye(n)
     assert float(gate_balance_loss(eye)) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_gate_prior_loss_values() -> None:
+    p = torch.tensor([[0.5, 0.5, 0.0], [1.0, 0.0, 0.0]])
+    assert float(gate_prior_loss(p, p)) == pytest.approx(0.0, abs=1e-6)
+    q = torch.tensor([[0.25, 0.75, 0.0], [0.5, 0.25, 0.25]])
+    # row 1: 0.5 log(0.5/0.25) + 0.5 log(0.5/0.75); row 2: log(1/0.5); the mean of the two
+    row1 = 0.5 * math.log(2.0) + 0.5 * math.log(2.0 / 3.0)
+    assert float(gate_prior_loss(q, p)) == pytest.approx((row1 + math.log(2.0)) / 2, rel=1e-5)
+
+
+def test_gate_prior_term_keeps_the_gate_near_its_start(one_torch_thread) -> None:
+    """With the gate prior, updates on the same batches leave the gate's routing closer to the
+    initial gate's than without it, and the term's loss is reported."""
+    kl = {}
+    for coef in (0.0, 1.0):
+        torch.manual_seed(0)
+        actor = _mela(2)
+        start = copy.deepcopy(actor)
+        sac = SAC(SACConfig(gate_prior=coef, batch_size=64, lr=1e-2), actor)
+        batch = _batch(0)
+        for _ in range(30):
+            m = sac.update(batch)
+        assert ("loss/gate_prior" in m) == (coef > 0)
+        with torch.no_grad():
+            kl[coef] = float(
+                gate_prior_loss(actor.gate_weights(batch["obs"]), start.gate_weights(batch["obs"]))
+            )
+    assert kl[1.0] < 0.5 * kl[0.0]
+    with pytest.raises(ValueError, match="gated actor"):
+        SAC(SACConfig(gate_prior=1.0), build_actor("expert"))
 
 
 def test_gate_learning_rate_scale_makes_its_own_param_group() -> None:

@@ -100,6 +100,14 @@ def alpha_loss_grad(log_prob: torch.Tensor, target_entropy: float) -> torch.Tens
     return -(log_prob.detach() + target_entropy).mean()
 
 
+def gate_prior_loss(gate: torch.Tensor, prior_gate: torch.Tensor) -> torch.Tensor:
+    """mean_b KL(prior_gate_b || gate_b) = mean_b sum_n p_n log(p_n / g_n) (nats, >= 0) of two
+    (B, N) gate batches: 0 where the gate routes each state as the prior (initial) gate did."""
+    p = prior_gate.float()
+    log_ratio = torch.log(p.clamp_min(1e-12)) - torch.log(gate.float().clamp_min(1e-12))
+    return (p * log_ratio).sum(-1).mean()
+
+
 def gate_balance_loss(gate: torch.Tensor) -> torch.Tensor:
     """KL(mean_b gate || uniform) = sum_n g_n log(N g_n) (nats, >= 0) of a (B, N) gate batch:
     0 when the experts are used equally over the batch, log N when one takes all of it."""

@@ -36,6 +36,7 @@ from melacli.train.losses import (
     alpha_loss_grad,
     critic_loss,
     gate_balance_loss,
+    gate_prior_loss,
     sample_action,
     smoothing_loss,
 )
@@ -48,7 +49,14 @@ from melacli.train.optim import (
 )
 from melacli.train.sacconfig import Hidden, SACConfig
 
-__all__ = ["SAC", "SACConfig", "Hidden", "make_actor", "gate_balance_loss"]
+__all__ = [
+    "SAC",
+    "SACConfig",
+    "Hidden",
+    "make_actor",
+    "gate_balance_loss",
+    "gate_prior_loss",
+]
 
 
 def make_actor(cfg: SACConfig, arch: str, n_experts: int = 8, seed: int | None = None) -> Actor:
@@ -165,7 +173,9 @@ class SAC:
         # the prior term keeps the actor near where it started (e.g. the stage-1 experts) while
         # the fresh critics learn the new task; the frozen copy is saved with the checkpoint
         self.prior: Actor | None = None
-        if cfg.prior_coef > 0:
+        if cfg.gate_prior > 0 and not hasattr(self.actor, "gate_weights"):
+            raise ValueError("sac.gate_prior needs a gated actor (mela or moe)")
+        if cfg.prior_coef > 0 or cfg.gate_prior > 0:
             self.prior = copy.deepcopy(self.actor).requires_grad_(False)
         self._prior_mirror: Mirror | None = None
         if cfg.prior_symmetric:
@@ -290,6 +300,13 @@ class SAC:
         coef = self.prior_weight()
         if coef > 0:
             loss_pi = loss_pi + coef * self._prior_loss(obs, mean)
+        loss_g = None
+        if gate is not None and self.cfg.gate_prior > 0:
+            assert self.prior is not None
+            with torch.no_grad(), self._autocast():
+                prior_gate = self.prior.gate_weights(obs)  # type: ignore[operator]
+            loss_g = gate_prior_loss(gate, prior_gate)
+            loss_pi = loss_pi + self.cfg.gate_prior * loss_g
         clear_grads(self._actor_params)
         loss_pi.backward()
         adam_step(self.actor_opt)
@@ -316,6 +333,8 @@ class SAC:
         }
         if gate is not None:
             metrics["gate/max_mean"] = gate.detach().float().max(-1).values.mean()
+        if loss_g is not None:
+            metrics["loss/gate_prior"] = loss_g.detach()
         values = torch.stack([v.float() for v in metrics.values()]).cpu().tolist()
         return dict(zip(metrics, values))
 
@@ -324,6 +343,8 @@ class SAC:
         updates, counted from the end of ``actor_delay``)."""
         c = self.cfg
         if self.prior is None:
+            return 0.0
+        if c.prior_coef == 0:
             return 0.0
         if c.prior_updates == 0:
             return c.prior_coef

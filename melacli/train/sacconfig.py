@@ -144,6 +144,14 @@ class SACConfig(StrictModel):
         description="weight of the gate's load-balancing loss, KL(batch-mean gate || uniform) "
         "in nats (0: off, the paper)",
     )
+    gate_prior: float = Field(
+        default=0.0,
+        ge=0,
+        le=100,
+        description="weight of the gate's prior term, mean KL(initial gate || gate) over the "
+        "batch in nats: keeps each state routed to the experts the fitted gate chose "
+        "(gate_init), so the copies keep their own skills; 0: off (the paper)",
+    )
     critic_hidden: Hidden = Field(
         default=(256, 256), min_length=1, description="hidden sizes of each Q network"
     )

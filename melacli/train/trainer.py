@@ -151,12 +151,17 @@ class Trainer:
         self._inflight: list[dict[str, float]] | None = None
         self._resume_job: list[dict[str, float]] | None = None
 
+    def _sac_metrics(self) -> tuple[str, ...]:
+        """The SAC update's logged metrics: :data:`SAC_METRICS`, and the gate prior's loss
+        when ``sac.gate_prior`` is on."""
+        return SAC_METRICS + (("loss/gate_prior",) if self.cfg.sac.gate_prior > 0 else ())
+
     def _columns(self) -> list[str]:
         cols = ["samples", "wall_s", "samples_per_s", "peak_rss_mb", "updates", "episodes"]
         cols += ["train/return"]
         cols += ["train/length", "train/step_reward"]
         cols += [f"reward/{k}" for k in self.venv.reward_names]
-        cols += list(SAC_METRICS)
+        cols += list(self._sac_metrics())
         cols += [
             "eval/return",
             "eval/step_reward",
@@ -442,7 +447,7 @@ class Trainer:
                 )
                 finished, job = self._hand_over(job, batches or [])
                 for m in finished:
-                    for k in SAC_METRICS:
+                    for k in self._sac_metrics():
                         if k in m:
                             acc.setdefault(k, []).append(m[k])
                 if batches is not None:
