@@ -97,6 +97,11 @@ def test_activation_matrix_top_two() -> None:
     np.testing.assert_allclose(mat[0], [0.6, 0.15, 0.25])
     assert np.isnan(mat[1]).all() and counts.tolist() == [2, 0, 1, 0]
     assert top2.tolist() == [[0, 2], [-1, -1], [2, 0], [-1, -1]]
+    lead, both = gating.dominant_experts(top2, 3)
+    assert lead.tolist() == [True, False, True] and both.tolist() == [True, False, True]
+    lead, both = gating.dominant_experts(np.array([[1, 0], [1, 2], [-1, -1]]), 4)
+    assert lead.tolist() == [False, True, False, False]
+    assert both.tolist() == [True, True, True, False]
 
 
 # -------------------------------------------------------------------------------- rollouts
@@ -141,6 +146,9 @@ def test_gating_writes_documented_layout(runs: dict[str, Path], tmp_path: Path, 
     assert cfg["skill_rules"]["TURN_RATE_RAD_S"] == S.TURN_RATE_RAD_S
     with h5py.File(paths[0], "r") as f:
         assert f["activation/matrix"].shape == (8, 4) and f["activation/top2"].shape == (8, 2)
+        top2 = f["activation/top2"][()]
+        assert f["activation/dominant"][()].tolist() == [i in top2[:, 0] for i in range(4)]
+        assert f["activation/in_top2"][()].tolist() == [i in top2 for i in range(4)]
         assert f["skills/counts"][()].sum() == 100 and f["timeseries/gate"].shape == (100, 4)
         w = f["disturbance/time_s"].shape[0]  # 1 s before the push to the episode end
         assert w == 50 and f["disturbance/expert_actions"].shape == (4, w, 12)

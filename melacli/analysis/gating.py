@@ -31,6 +31,9 @@ SCHEMA: dict[str, str] = {
     "activation/matrix": "(8, N) float mean gate weight of expert n over the steps of skill s; "
     "NaN where a skill has no step (Fig. 4A)",
     "activation/top2": "(8, 2) int the two most active experts per skill, -1 if none (table S1)",
+    "activation/dominant": "(N,) bool expert n has the largest mean weight of some skill",
+    "activation/in_top2": "(N,) bool expert n is one of the two most active of some skill "
+    "(a highlighted cell of table S1)",
     "timeseries/time_s": "(T,) s, time running on across episodes (fig. S12)",
     "timeseries/episode": "(T,) int episode index",
     "timeseries/gate": "(T, N) gate weights alpha_n",
@@ -69,6 +72,17 @@ def activation_matrix(
     return mat, counts, top2
 
 
+def dominant_experts(top2: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """From ``top2`` (L, 2) of :func:`activation_matrix`: ((n,) bool, expert leads some label;
+    (n,) bool, expert is one of some label's two most active, table S1's highlight)."""
+    lead = np.zeros(n, dtype=bool)
+    both = np.zeros(n, dtype=bool)
+    first = top2[:, 0][top2[:, 0] >= 0]
+    lead[first] = True
+    both[top2[top2 >= 0]] = True
+    return lead, both
+
+
 def disturbance_window(traces: Traces, before_s: float = 1.0, after_s: float = 2.0) -> np.ndarray:
     """Step indices around the first push of the traces (same episode only); empty if none."""
     hit = np.flatnonzero(traces.disturbance)
@@ -88,6 +102,7 @@ def compute(traces: Traces, outputs: PolicyOutputs) -> dict[str, Any]:
     gate = outputs.gate
     labels = traces.skills()
     mat, counts, top2 = activation_matrix(gate, labels, len(S.SKILLS))
+    n = gate.shape[1]
     modes = S.modes_of(labels)
     mmat, _, mtop2 = activation_matrix(gate, modes, len(S.MODES))
     group = np.zeros((len(traces), len(S.MODES)))
@@ -106,7 +121,9 @@ def compute(traces: Traces, outputs: PolicyOutputs) -> dict[str, Any]:
         phase = np.where(traces.disturbance[win], 1, np.where(after, 2, 0)).astype(np.int8)
     return {
         "skills": {"names": list(S.SKILLS), "label": labels, "counts": counts},
-        "activation": {"matrix": mat, "top2": top2},
+        "activation": dict(
+            zip(("matrix", "top2", "dominant", "in_top2"), (mat, top2, *dominant_experts(top2, n)))
+        ),
         "timeseries": {
             "time_s": t,
             "episode": traces.episode.astype(np.int64),

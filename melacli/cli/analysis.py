@@ -172,6 +172,7 @@ def register(app: typer.Typer) -> None:
         """Expert-by-skill activation (Fig. 4A, table S1), weights over time (fig. S12), experts
         vs synthesised output through a push (fig. S21)."""
         import h5py
+        import numpy as np
 
         from melacli.analysis import gating
         from melacli.analysis.skills import ROMAN, SKILLS
@@ -181,6 +182,7 @@ def register(app: typer.Typer) -> None:
             paths = gating.analyze(run, out, sc, traces, plots, progress)
         with h5py.File(paths[0], "r") as f:
             counts, top2 = f["skills/counts"][()], f["activation/top2"][()]
+            lead, both = f["activation/dominant"][()], f["activation/in_top2"][()]
         rows = [
             (f"{r} {s}", int(c), ", ".join(str(e) for e in t if e >= 0) or "-")
             for r, s, c, t in zip(ROMAN, SKILLS, counts, top2)
@@ -188,6 +190,9 @@ def register(app: typer.Typer) -> None:
         console.print(
             table("top two experts per motor skill (table S1)", ["skill", "steps", "experts"], rows)
         )
+        for what, mask in (("lead a skill", lead), ("are in a skill's top two", both)):
+            ids = ", ".join(str(i) for i in np.flatnonzero(mask)) or "none"
+            console.print(f"{int(mask.sum())} of {len(mask)} experts {what}: {ids}")
         _wrote(paths)
 
     @analyze_app.command("spectrum")
