@@ -356,3 +356,18 @@ def test_checkpoint_from_before_the_stacked_critics_resumes_exactly() -> None:
         assert a.update(batch) == b.update(batch)
     for pa, pb in zip(_params(a), _params(b), strict=True):
         assert torch.equal(pa, pb)
+
+
+def test_bf16_autocast_only_where_the_cpu_has_bf16_instructions(monkeypatch) -> None:
+    """oneDNN emulates bf16 on AVX-512 CPUs without BF16 (3x slower than fp32 there), so the
+    update runs in fp32 unless the CPU has AVX-512 BF16 or AMX."""
+    from melacli.train import optim
+
+    cpu = torch.device("cpu")
+    for avx512_bf16, amx, native in ((False, False, False), (True, False, True), (False, True, True)):
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx512_bf16: v)
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v)
+        assert optim.native_bf16(cpu) is native
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+    assert _make("expert", 0, autocast_bf16=True).bf16 is False

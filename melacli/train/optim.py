@@ -28,14 +28,23 @@ def resolve_device(name: str) -> torch.device:
 
 
 def native_bf16(device: torch.device) -> bool:
-    """Whether ``device`` computes bf16 matrix products natively: on the CPU oneDNN's bf16
-    kernels (AVX-512 BF16 or AMX; ``torch.ops.mkldnn._is_mkldnn_bf16_supported``), on CUDA
-    ``torch.cuda.is_bf16_supported``. Without them bf16 is emulated: a 512 x 256 x 256 linear
-    forward and backward under bf16 autocast took 60 ms against 1.8 ms in fp32 on an AVX2-only
-    CPU (one thread), so ``sac.autocast_bf16`` falls back to fp32 there."""
+    """Whether ``device`` computes bf16 matrix products natively: on the CPU the AVX-512 BF16 or
+    AMX instructions (``torch.cpu._is_avx512_bf16_supported``, ``_is_amx_tile_supported``), on
+    CUDA ``torch.cuda.is_bf16_supported``. Without them bf16 is emulated and slower than fp32,
+    so ``sac.autocast_bf16`` falls back to fp32 there: a 512 x 256 x 256 linear forward and
+    backward under bf16 autocast took 60 ms against 1.8 ms in fp32 on an AVX2-only CPU, and a
+    two-layer 256-wide MLP at batch 512 took 35 ms against 11 ms on an AVX-512 Xeon without
+    BF16 (one thread each). oneDNN's own check (``torch.ops.mkldnn._is_mkldnn_bf16_supported``)
+    says yes on any AVX-512 CPU, so it only serves where torch lacks the instruction probes."""
     if device.type == "cuda":
         return bool(torch.cuda.is_bf16_supported())
+    probes = [
+        getattr(torch.cpu, name, None)
+        for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    ]
     try:
+        if all(callable(probe) for probe in probes):
+            return any(bool(probe()) for probe in probes)  # type: ignore[misc]
         return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
     except (AttributeError, RuntimeError):
         return False
