@@ -364,7 +364,11 @@ def test_bf16_autocast_only_where_the_cpu_has_bf16_instructions(monkeypatch) -> 
     from melacli.train import optim
 
     cpu = torch.device("cpu")
-    for avx512_bf16, amx, native in ((False, False, False), (True, False, True), (False, True, True)):
+    for avx512_bf16, amx, native in (
+        (False, False, False),
+        (True, False, True),
+        (False, True, True),
+    ):
         monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx512_bf16: v)
         monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v)
         assert optim.native_bf16(cpu) is native
