@@ -167,7 +167,8 @@ def test_robust_preset_continues_the_shipped_mela_policy() -> None:
 
     cfg = load_run_config("cotrain", "robust")
     shipped, blob = load_policy("mela")
-    trained = dict(blob["config"]["env"])  # the env the shipped policy learned in ...
+    # the env the shipped policy learned in, a field added since at its default (what it ran) ...
+    trained = type(cfg.env).model_validate(blob["config"]["env"]).model_dump(mode="json")
     mine = cfg.env.model_dump(mode="json")
     for key in ("randomize", "motor", "goal_obs_max_m"):  # ... but for what the preset changes
         trained.pop(key)
