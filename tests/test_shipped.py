@@ -162,13 +162,16 @@ def test_robust_preset_continues_the_shipped_mela_policy() -> None:
     import torch
 
     from melacli.env import layout
+    from melacli.env.config import upgrade_env_dict
     from melacli.train.runconfig import load_run_config
     from melacli.train.stages import continued_actor
 
     cfg = load_run_config("cotrain", "robust")
     shipped, blob = load_policy("mela")
-    # the env the shipped policy learned in, a field added since at its default (what it ran) ...
-    trained = type(cfg.env).model_validate(blob["config"]["env"]).model_dump(mode="json")
+    # the env the shipped policy learned in, read as continuations read it (fields added since
+    # at what they meant before them, or their defaults) ...
+    stored = upgrade_env_dict(blob["config"]["env"])
+    trained = type(cfg.env).model_validate(stored).model_dump(mode="json")
     mine = cfg.env.model_dump(mode="json")
     for key in ("randomize", "motor", "goal_obs_max_m"):  # ... but for what the preset changes
         trained.pop(key)
