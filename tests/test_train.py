@@ -25,13 +25,14 @@ from helpers_train import (
     train_tiny,
 )
 
-from melacli import __version__
+from melacli import __version__, policies
 from melacli.checkpoint import load_checkpoint, load_policy, save_policy
 from melacli.env import layout, robot
 from melacli.env.control import ActionMap
 from melacli.errors import MelaError
 from melacli.interface import make_meta
 from melacli.nets import build_actor
+from melacli.policies import file_sha256
 from melacli.train.stages import continued_actor, cotrain, cotrain_actor, resume
 from melacli.train.trainer import SAC_METRICS
 
@@ -418,6 +419,7 @@ def test_cotrain_actor_copies_half_the_experts_from_each(
     assert meta["init"]["experts_from_fall_recovery"] == list(range(n // 2))
     assert meta["init"]["experts_from_trotting"] == list(range(n // 2, n))
     assert meta["init"]["fall_recovery"] == str(fall.resolve())
+    assert meta["init"]["trotting_sha256"] == file_sha256(trot / "policy.pt")
     # the gate keeps the seeded random initialisation: same seed, same gate
     again, _ = cotrain_actor(cfg, fall, trot)
     assert_same_state(again.gate.state_dict(), actor.gate.state_dict())
@@ -704,3 +706,28 @@ def test_cotrain_resume_continues_the_run_exactly(tmp_path: Path, arch: str) -> 
     assert meta["init"]["experts_from_fall_recovery"] == [0, 1]
     _assert_same_training_state(load_checkpoint(tmp_path / "a"), load_checkpoint(tmp_path / "b"))
     _assert_same_metrics(tmp_path / "a", tmp_path / "b")
+
+
+def test_cotrain_records_shipped_experts_by_name_and_checks_their_hash(
+    experts: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """A run from the shipped experts records their names (any install resolves them) and
+    hashes; the analyses skip a recorded expert whose file has changed since."""
+    from melacli.analysis.rollout import pretrained_experts
+    from melacli.train.runconfig import load_run_config
+
+    cfg = load_run_config("cotrain", "paper", [])  # the shipped experts' layer sizes
+    _, meta = cotrain_actor(cfg, Path("fall-recovery"), Path("trotting"))
+    init = meta["init"]
+    assert init["fall_recovery"] == "fall-recovery" and init["trotting"] == "trotting"
+    assert init["trotting_sha256"] == file_sha256(policies.shipped_path("trotting"))
+
+    class Source:
+        blob = {"meta": {"init": init}}
+
+    got, notes = pretrained_experts(Source())  # type: ignore[arg-type]
+    assert set(got) == {"fall_recovery", "trotting"} and notes == []
+    fall, _ = experts
+    Source.blob = {"meta": {"init": {**init, "fall_recovery": str(fall)}}}
+    got, notes = pretrained_experts(Source())  # type: ignore[arg-type]
+    assert set(got) == {"trotting"} and "sha256 differs" in notes[0]

@@ -278,7 +278,8 @@ class PolicyOutputs:
 
 def pretrained_experts(source: SourcePolicy) -> tuple[dict[str, torch.nn.Module], list[str]]:
     """The stage-1 experts a co-trained run started from (``meta.init``), where still present."""
-    from melacli.checkpoint import load_policy
+    from melacli.checkpoint import load_policy, resolve_policy_file
+    from melacli.policies import file_sha256
 
     init = source.blob.get("meta", {}).get("init") or {}
     experts, notes = {}, []
@@ -287,6 +288,9 @@ def pretrained_experts(source: SourcePolicy) -> tuple[dict[str, torch.nn.Module]
         if not path:
             continue
         try:
+            want = init.get(f"{name}_sha256")
+            if want and file_sha256(resolve_policy_file(path)) != want:
+                raise MelaError(f"{path} is not the file this run started from (sha256 differs)")
             experts[name] = load_policy(path, expect_arch="expert")[0].eval()
         except MelaError as e:
             notes.append(f"pre-trained {name} expert skipped: {e}")

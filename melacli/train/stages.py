@@ -23,6 +23,7 @@ from melacli.env.config import upgrade_env_dict
 from melacli.errors import MelaError
 from melacli.interface import policy_trot_goal
 from melacli.nets import build_actor
+from melacli.policies import file_sha256
 from melacli.train.runconfig import CotrainConfig, PretrainConfig
 from melacli.train.runtime import TrainResult
 from melacli.train.sac import make_actor
@@ -194,8 +195,10 @@ def cotrain_actor(
     )
     meta = {
         "init": {
-            "fall_recovery": str(Path(fall_recovery).resolve()),
-            "trotting": str(Path(trotting).resolve()),
+            "fall_recovery": _source_name(fall_recovery),
+            "trotting": _source_name(trotting),
+            "fall_recovery_sha256": file_sha256(resolve_policy_file(fall_recovery)),
+            "trotting_sha256": file_sha256(resolve_policy_file(trotting)),
             "experts_from_fall_recovery": list(range(half)),
             "experts_from_trotting": list(range(half, cfg.experts)),
             "gate": cfg.gate_init.mode,
@@ -203,6 +206,16 @@ def cotrain_actor(
         }
     }
     return actor, meta
+
+
+def _source_name(path: Path | str) -> str:
+    """How a run records a stage-1 expert it started from: a shipped policy's name
+    (``trotting``) as it is, so any install resolves it; a folder or file as an absolute path."""
+    from melacli import policies
+
+    if policies.is_shipped_name(str(path)) and not Path(path).exists():
+        return str(path)
+    return str(Path(path).resolve())
 
 
 def continued_actor(cfg: CotrainConfig, init: Path) -> tuple[Any, dict[str, Any]]:
