@@ -92,8 +92,11 @@ def test_quick_cotrain_preset_keeps_the_gate_spread_and_gets_up_and_trots(tmp_pa
     flat = evaluate(
         "flat", str(res.run_dir), 4, 1, 0, ["pose=prone", "episode_s=12"], tmp_path / "eval"
     ).summary["scenarios"]["flat"]
-    # this preset's seed-0 run at e6ab1e1 (the turning-copy recipe, 75k samples): gate entropy
-    # 0.42 of 2.08 nats, top share 0.89 (seed 2, the shipped mela: 0.51, 0.86), and in these 4
+    # this preset's seed-0 run at 7270b8a (the faster trotting expert, gate prior 5, 75k
+    # samples, 8 min): gate entropy 0.52 of 2.08 nats, top share 0.84; in these 4 episodes
+    # posture restored in 0.20 s, trotting 0.72-1.16 s later, upright, at 0.33-0.38 m/s.
+    # The seed-0 run at e6ab1e1 (the turning-copy recipe, 75k samples): gate entropy
+    # 0.42 of 2.08 nats, top share 0.89 (seed 2, the mela shipped then: 0.51, 0.86), and in these 4
     # episodes posture restored in 0.20-0.24 s, trotting 0.40-1.08 s later, upright at the end,
     # 0.14, 0.34, 0.35, 0.36 m/s (3 of 4 at >= 0.15: at the threshold); the preset
     # before it (co-nA, at 35b6400, 150k) restored posture in these 4 episodes in 0.24 s and
