@@ -288,10 +288,11 @@ def pretrained_experts(source: SourcePolicy) -> tuple[dict[str, torch.nn.Module]
         if not path:
             continue
         try:
+            file = resolve_policy_file(path)
             want = init.get(f"{name}_sha256")
-            if want and file_sha256(resolve_policy_file(path)) != want:
+            if want and file_sha256(file) != want:
                 raise MelaError(f"{path} is not the file this run started from (sha256 differs)")
-            experts[name] = load_policy(path, expect_arch="expert")[0].eval()
+            experts[name] = load_policy(file, expect_arch="expert")[0].eval()
         except MelaError as e:
             notes.append(f"pre-trained {name} expert skipped: {e}")
     return experts, notes

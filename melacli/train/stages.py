@@ -23,7 +23,7 @@ from melacli.env.config import upgrade_env_dict
 from melacli.errors import MelaError
 from melacli.interface import policy_trot_goal
 from melacli.nets import build_actor
-from melacli.policies import file_sha256
+from melacli.policies import file_sha256, is_shipped_file
 from melacli.train.runconfig import CotrainConfig, PretrainConfig
 from melacli.train.runtime import TrainResult
 from melacli.train.sac import make_actor
@@ -152,12 +152,17 @@ def cotrain_actor(
     :mod:`melacli.train.gate_init`)."""
     if cfg.experts % 2:
         raise MelaError(f"experts: {cfg.experts} must be even (half from each stage-1 expert)")
-    sources = {}
+    sources, recorded = {}, {}
     for name, path in (("fall-recovery", fall_recovery), ("trotting", trotting)):
         try:
-            actor, blob = load_policy(path, expect_arch="expert")
+            file = resolve_policy_file(path)
+            actor, blob = load_policy(file, expect_arch="expert")
         except MelaError as e:
             raise MelaError(f"--{name}: {e}") from None
+        key = name.replace("-", "_")
+        # a shipped expert by its name, which any install resolves; a folder or file by path
+        recorded[key] = str(path) if is_shipped_file(file) else str(Path(path).resolve())
+        recorded[f"{key}_sha256"] = file_sha256(file)
         stage = blob["meta"].get("stage")
         if stage != name:
             raise MelaError(f"--{name}: {path} holds a '{stage}' expert, expected '{name}'")
@@ -195,10 +200,7 @@ def cotrain_actor(
     )
     meta = {
         "init": {
-            "fall_recovery": _source_name(fall_recovery),
-            "trotting": _source_name(trotting),
-            "fall_recovery_sha256": file_sha256(resolve_policy_file(fall_recovery)),
-            "trotting_sha256": file_sha256(resolve_policy_file(trotting)),
+            **recorded,
             "experts_from_fall_recovery": list(range(half)),
             "experts_from_trotting": list(range(half, cfg.experts)),
             "gate": cfg.gate_init.mode,
@@ -206,16 +208,6 @@ def cotrain_actor(
         }
     }
     return actor, meta
-
-
-def _source_name(path: Path | str) -> str:
-    """How a run records a stage-1 expert it started from: a shipped policy's name
-    (``trotting``) as it is, so any install resolves it; a folder or file as an absolute path."""
-    from melacli import policies
-
-    if policies.is_shipped_name(str(path)) and not Path(path).exists():
-        return str(path)
-    return str(Path(path).resolve())
 
 
 def continued_actor(cfg: CotrainConfig, init: Path) -> tuple[Any, dict[str, Any]]:
