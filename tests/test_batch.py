@@ -138,7 +138,7 @@ CONFIGS = [
             "yaw_rate_alpha": -1.0,
             "goal_near_share": 0.5,
             "goal_position_radius": 0.3,
-            "reward": {"yaw_velocity": 0.1},
+            "reward": {"yaw_velocity": 0.1, "goal_hold": 0.1},
             "gait": {"spin_rate": 1.0},
         },
     ),

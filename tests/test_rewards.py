@@ -146,6 +146,35 @@ HAND: list[tuple[str, dict, float]] = [
         {"foot_contacts": np.zeros(4, dtype=bool), "foot_vel": np.ones((4, 2))},
         1.0,
     ),
+    # goal_hold: 0.2 m from the goal (within its 0.3 m reach) drifting (0.1, 0.1) m/s where the
+    # goal stands still; the vertical velocity does not count
+    (
+        "goal_hold",
+        {
+            "goal_xy": np.array([0.0, 0.2]),
+            "goal_reached": 0.3,
+            "base_vel": np.array([0.1, 0.1, 0.5]),
+        },
+        E(-18.42 * 0.02),
+    ),
+    # ... the goal moving at (0.1, 0) m/s: only the sideways 0.1 m/s is off
+    (
+        "goal_hold",
+        {
+            "goal_xy": np.array([0.0, 0.2]),
+            "goal_reached": 0.3,
+            "base_vel": np.array([0.1, 0.1, 0.0]),
+            "base_vel_target": np.array([0.1, 0.0, 0.0]),
+        },
+        E(-18.42 * 0.01),
+    ),
+    # 0.4 m away, beyond the reach, or with no goal: 1 however fast it walks
+    (
+        "goal_hold",
+        {"goal_xy": np.array([0.0, 0.4]), "goal_reached": 0.3, "base_vel": np.ones(3)},
+        1.0,
+    ),
+    ("goal_hold", {"goal_xy": None, "base_vel": np.ones(3)}, 1.0),
 ]
 
 
@@ -197,9 +226,10 @@ def test_table_s4_weights_sum_to_1(task: str) -> None:
 
 def test_table_s4_subsets() -> None:
     # fall recovery uses terms (i)-(vii), trotting (i)-(xii), target following all 14 of
-    # table S3 (foot_stumble and foot_slip, ours, come after them and are in no table S4 task)
+    # table S3 (foot_stumble, foot_slip and goal_hold, ours, come after them and are in no
+    # table S4 task)
     names = list(R.TERMS)[:14]
-    assert list(R.TERMS)[14:] == ["foot_stumble", "foot_slip"]
+    assert list(R.TERMS)[14:] == ["foot_stumble", "foot_slip", "goal_hold"]
     assert list(TABLE_S4["fall-recovery"]) == names[:7]
     assert list(TABLE_S4["trotting"]) == names[:12]
     assert list(TABLE_S4["target-following"]) == names

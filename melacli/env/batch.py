@@ -411,7 +411,7 @@ class BatchStepper:
         # one desired velocity for the command frame and the base-velocity term
         want = (
             self._desired_velocity(base_xy, yaw)
-            if command_frame or "base_velocity" in self.weights
+            if command_frame or "base_velocity" in self.weights or "goal_hold" in self.weights
             else None
         )
         vel_yaw = yaw
@@ -513,7 +513,7 @@ class BatchStepper:
             gravity_body=gravity,
             base_height=base[:, 2] if ground is None else base[:, 2] - ground[:, 0],
             base_vel=lin_world,
-            base_vel_target=desired_vel if "base_velocity" in w else None,
+            base_vel_target=desired_vel if "base_velocity" in w or "goal_hold" in w else None,
             joint_torque=self._force[:, idx.actuators],
             joint_vel=self._qvel[:, idx.qvel_joints],
             joint_pos=joint_pos,
@@ -545,9 +545,10 @@ class BatchStepper:
             s.contact_ref = np.mod(phase[:, None] + PAIR_OFFSET, 1.0) < 0.5
         if "heading" in w:
             s.goal_dir_body = self._goal_dir_body(rot, base_xy)
-        if "goal_position" in w:
+        if "goal_position" in w or ("goal_hold" in w and self.task.uses_goal):
             s.goal_xy = self._goal
             s.goal_position_radius = self.cfg.goal_position_radius
+            s.goal_reached = self.cfg.goal_reached
         return s
 
     def _ground_under(self, base_xy: np.ndarray, feet: bool) -> np.ndarray:

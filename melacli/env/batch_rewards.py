@@ -60,6 +60,7 @@ class BatchRewardInputs:
     yaw_rate_alpha: float = ALPHA["yaw_velocity"]  # 1/(rad/s)^2 (``env.yaw_rate_alpha``)
     goal_position_radius: float = 0.0  # m (``env.goal_position_radius``; the paper: 0)
     foot_stumbles: np.ndarray | None = None  # (n, 4) bool, feet against a face
+    goal_reached: float = 0.0  # m (``env.goal_reached``: the goal_hold term's reach)
 
 
 def _need(x: np.ndarray | None, name: str) -> np.ndarray:
@@ -140,6 +141,17 @@ def goal_position(s: BatchRewardInputs) -> np.ndarray:
     return phi(np.maximum(d - s.goal_position_radius, 0.0), 0.0, ALPHA["goal_position"])
 
 
+def goal_hold(s: BatchRewardInputs) -> np.ndarray:
+    """Within ``goal_reached`` of the goal phi(horizontal base velocity, the desired one), else
+    1 (1 everywhere with no goal)."""
+    if s.goal_xy is None:
+        return np.ones(s.base_height.shape[0])
+    d = s.goal_xy - s.base_xy
+    near = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= s.goal_reached * s.goal_reached
+    want = _need(s.base_vel_target, "base_vel_target")
+    return np.where(near, phi(s.base_vel[:, :2], want[:, :2], ALPHA["base_velocity"]), 1.0)
+
+
 def foot_stumble(s: BatchRewardInputs) -> np.ndarray:
     """Share of the four feet not stumbling."""
     st = _need(s.foot_stumbles, "foot_stumbles")
@@ -169,6 +181,7 @@ TERMS: dict[str, Callable[[BatchRewardInputs], np.ndarray]] = {
     "goal_position": goal_position,
     "foot_stumble": foot_stumble,
     "foot_slip": foot_slip,
+    "goal_hold": goal_hold,
 }
 """Every batched term by name (the names of ``melacli.env.rewards.TERMS``)."""
 

@@ -46,6 +46,13 @@ class RewardWeights(StrictModel):
         "that do not slide in stance (on ice, over a step's edge); not in the paper (IsaacLab's "
         "feet_slide)",
     )
+    goal_hold: float = Field(
+        0.0,
+        ge=0,
+        description="within env.goal_reached of the goal, phi of the horizontal base velocity "
+        "vs the goal's own (base_velocity's width), 1 farther: turning on the spot at a near "
+        "goal without walking onto it; not in the paper",
+    )
 
 
 ActionMapping = Literal["stance-box", "joint-range"]

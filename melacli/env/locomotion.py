@@ -433,7 +433,9 @@ class LocomotionEnv(gym.Env):
             gravity_body=p.gravity_in_body(),
             base_height=base_height,
             base_vel=p.base_lin_vel_world(),
-            base_vel_target=self.desired_velocity() if "base_velocity" in w else _ZERO3,
+            base_vel_target=(
+                self.desired_velocity() if "base_velocity" in w or "goal_hold" in w else _ZERO3
+            ),
             joint_torque=p.joint_torque(),
             joint_vel=p.joint_vel(),
             joint_pos=p.joint_pos(),
@@ -449,11 +451,16 @@ class LocomotionEnv(gym.Env):
             joint_pos_ref=(self._joint_pos_ref(phase) if "joint_reference" in w else None),
             contact_ref=self.gait.contact_reference(phase) if "contact_reference" in w else None,
             goal_dir_body=goal_dir,
-            goal_xy=self.goal if "goal_position" in w else None,
+            goal_xy=(
+                self.goal
+                if "goal_position" in w or ("goal_hold" in w and self.spec_task.uses_goal)
+                else None
+            ),
             yaw_rate_target=self.desired_yaw_rate() if "yaw_velocity" in w else 0.0,
             yaw_rate_alpha=self.cfg.yaw_rate_alpha,
             goal_position_radius=self.cfg.goal_position_radius,
             foot_stumbles=p.foot_stumbles(self._stumble_cos) if "foot_stumble" in w else None,
+            goal_reached=self.cfg.goal_reached,
         )
 
     # --- exact save / restore (resumable training) -------------------------------------------

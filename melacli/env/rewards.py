@@ -73,6 +73,7 @@ class RewardInputs:
     yaw_rate_alpha: float = ALPHA["yaw_velocity"]  # 1/(rad/s)^2 (``env.yaw_rate_alpha``)
     goal_position_radius: float = 0.0  # m (``env.goal_position_radius``; the paper: 0)
     foot_stumbles: np.ndarray | None = None  # (4,) bool, feet against a face (``env.stumble_deg``)
+    goal_reached: float = 0.0  # m (``env.goal_reached``: the goal_hold term's reach)
 
 
 def base_pose(s: RewardInputs) -> float:
@@ -152,6 +153,19 @@ def goal_position(s: RewardInputs) -> float:
     return phi(max(d - s.goal_position_radius, 0.0), 0.0, ALPHA["goal_position"])
 
 
+def goal_hold(s: RewardInputs) -> float:
+    """Within ``goal_reached`` (m) of the goal, phi(horizontal base velocity, the desired one:
+    the goal's own), with base velocity's width; 1 farther away or with no goal. Standing
+    still at a near goal, turning to it on the spot without walking onto it (not in the paper)."""
+    if s.goal_xy is None:
+        return 1.0
+    dx = float(s.goal_xy[0] - s.base_xy[0])
+    dy = float(s.goal_xy[1] - s.base_xy[1])
+    if dx * dx + dy * dy > s.goal_reached * s.goal_reached:
+        return 1.0
+    return phi(s.base_vel[:2], s.base_vel_target[:2], ALPHA["base_velocity"])
+
+
 def foot_stumble(s: RewardInputs) -> float:
     """Share of the four feet not stumbling (1: none against a step's face or edge)."""
     if s.foot_stumbles is None:
@@ -183,6 +197,7 @@ TERMS: dict[str, Callable[[RewardInputs], float]] = {
     "goal_position": goal_position,
     "foot_stumble": foot_stumble,
     "foot_slip": foot_slip,
+    "goal_hold": goal_hold,
 }
 """Every reward term by name (the names of ``RewardWeights``)."""
 
