@@ -159,6 +159,15 @@ def test_slippery_floor_friction_governs() -> None:
     assert m.geom_priority[floor] > m.geom_priority[foot]
 
 
+def test_push_on_the_slippery_floor_sets_only_the_floor_friction() -> None:
+    s = get_scenario("push")
+    floor_of = lambda m: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")  # noqa: E731
+    m = s.build_model(s.params(["friction=0.1"]), np.random.default_rng(0))
+    assert m.geom_friction[floor_of(m)].tolist() == pytest.approx([0.1, 0.02, 0.001])
+    m = s.build_model(s.params(), np.random.default_rng(0))
+    assert m.geom_friction[floor_of(m)].tolist() == pytest.approx([1.0, 0.02, 0.001])
+
+
 def test_cliff_starts_on_the_platform_1_m_up() -> None:
     s, p, env, state = make("cliff", [])
     pos = env.physics.base_pos()

@@ -239,6 +239,13 @@ class PushParams(DisturbanceParams):
     recover_s: float = Field(
         3.0, gt=0, le=30, description="a fall must be recovered and trotting resumed within (s)"
     )
+    friction: float = Field(
+        1.0,
+        gt=0,
+        le=2,
+        description="floor sliding friction (1.0: the scene's; 0.1: pushed on slippery's floor, "
+        "where a push trips the robot as fig. S4C's floor did)",
+    )
 
     @field_validator("duration_s")
     @classmethod
@@ -259,6 +266,12 @@ class Push(DisturbanceScenario):
     duration_s`` (N s; 200 N for 0.2 s changes a 40 kg robot's speed by 1 m/s)."""
 
     Params = PushParams
+
+    def edit_spec(self, spec, p, rng):  # type: ignore[no-untyped-def]
+        assert isinstance(p, PushParams)
+        if p.friction != 1.0:
+            floor = spec.geom("floor")
+            floor.friction = [p.friction, floor.friction[1], floor.friction[2]]
 
     def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
         assert isinstance(p, PushParams)
