@@ -54,3 +54,28 @@ def test_goal_velocity_speed_in_range() -> None:
 def test_ahead_by_hand() -> None:
     np.testing.assert_allclose(goals.ahead(BASE, math.pi / 2, 2.0), [1.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(goals.ahead(np.array([0.0, 0.0, 0.5]), 0.0, 1.5), [1.5, 0.0])
+
+
+def test_goal_hold_anchors_within_reach_and_releases_only_far_beyond_it() -> None:
+    """A trunk walking along x towards a goal at (1, 0), reach 0.3 m: not held at 0.5 m; held
+    at 0.25 m with that offset (the error then is the walk since); still held 0.55 m off (walking
+    away does not free it), released past 0.6 m; a batch row each the same."""
+    goal = np.array([1.0, 0.0])
+    off = np.full(2, np.nan)
+    goals.update_hold(off, np.array([0.5, 0.0]), goal, 0.3)
+    assert np.isnan(off).all()
+    goals.update_hold(off, np.array([0.75, 0.0]), goal, 0.3)
+    np.testing.assert_allclose(off, [-0.25, 0.0])
+    goals.update_hold(off, np.array([0.9, 0.1]), goal, 0.3)  # nearer: the anchor stays
+    np.testing.assert_allclose(off, [-0.25, 0.0])
+    np.testing.assert_allclose(goals.hold_error(off, np.array([0.9, 0.1]), goal), [0.15, 0.1])
+    goals.update_hold(off, np.array([0.45, 0.0]), goal, 0.3)  # 0.55 m: within 0.3 + 0.3
+    np.testing.assert_allclose(off, [-0.25, 0.0])
+    goals.update_hold(off, np.array([0.35, 0.0]), goal, 0.3)  # 0.65 m: released
+    assert np.isnan(off).all()
+    batch = np.full((3, 2), np.nan)
+    batch[2] = [-0.25, 0.0]
+    base = np.array([[0.5, 0.0], [0.8, 0.0], [0.35, 0.0]])
+    goals.update_hold(batch, base, np.tile(goal, (3, 1)), 0.3)
+    assert np.isnan(batch[0]).all() and np.isnan(batch[2]).all()
+    np.testing.assert_allclose(batch[1], [-0.2, 0.0])

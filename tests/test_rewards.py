@@ -146,35 +146,10 @@ HAND: list[tuple[str, dict, float]] = [
         {"foot_contacts": np.zeros(4, dtype=bool), "foot_vel": np.ones((4, 2))},
         1.0,
     ),
-    # goal_hold: 0.2 m from the goal (within its 0.3 m reach) drifting (0.1, 0.1) m/s where the
-    # goal stands still; the vertical velocity does not count
-    (
-        "goal_hold",
-        {
-            "goal_xy": np.array([0.0, 0.2]),
-            "goal_reached": 0.3,
-            "base_vel": np.array([0.1, 0.1, 0.5]),
-        },
-        E(-18.42 * 0.02),
-    ),
-    # ... the goal moving at (0.1, 0) m/s: only the sideways 0.1 m/s is off
-    (
-        "goal_hold",
-        {
-            "goal_xy": np.array([0.0, 0.2]),
-            "goal_reached": 0.3,
-            "base_vel": np.array([0.1, 0.1, 0.0]),
-            "base_vel_target": np.array([0.1, 0.0, 0.0]),
-        },
-        E(-18.42 * 0.01),
-    ),
-    # 0.4 m away, beyond the reach, or with no goal: 1 however fast it walks
-    (
-        "goal_hold",
-        {"goal_xy": np.array([0.0, 0.4]), "goal_reached": 0.3, "base_vel": np.ones(3)},
-        1.0,
-    ),
-    ("goal_hold", {"goal_xy": None, "base_vel": np.ones(3)}, 1.0),
+    # goal_hold: 0.1 m and 0.2 m from the anchor; not held (never near, or released): 1
+    ("goal_hold", {"goal_hold_error": np.array([0.1, -0.2])}, E(-18.42 * 0.05)),
+    ("goal_hold", {"goal_hold_error": np.array([np.nan, np.nan])}, 1.0),
+    ("goal_hold", {"goal_hold_error": None}, 1.0),
 ]
 
 

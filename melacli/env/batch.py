@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 
 from melacli.env import batch_rewards as BR
-from melacli.env import layout, steering
+from melacli.env import goals, layout, steering
 from melacli.env.gait import PAIR_OFFSET
 from melacli.env.locomotion import LocomotionEnv
 from melacli.env.physics import _BADQACC, _BADQPOS, _BADQVEL
@@ -181,6 +181,7 @@ class BatchStepper:
         self._bad0 = np.zeros(n, dtype=np.int64)
         self._goal = np.zeros((n, 2))
         self._goal_vel = np.zeros((n, 2))
+        self._hold = np.full((n, 2), np.nan)
         self._randomized = all(e.randomizer is not None for e in envs)
         self._motors = [e.motor for e in envs]
         self._plain_motor = all(mm.kind == "peak" for mm in self._motors)
@@ -209,6 +210,7 @@ class BatchStepper:
             self._phase0[i] = e.phase0
             self._yaw0[i] = e.yaw0
             self._bad0[i] = e._bad_qacc
+            self._hold[i] = e.hold_offset
 
     def goals(self) -> np.ndarray:
         """(n, 2) each env's goal (world, m) as read at the last :meth:`physics` call."""
@@ -265,6 +267,7 @@ class BatchStepper:
             env.advance_goal()
             self._goal[i] = env.goal
             self._goal_vel[i] = env.goal_vel
+            self._hold[i] = env.hold_offset
 
     # --- the batch computation -----------------------------------------------------------------
     def _contact_flags(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
@@ -411,7 +414,7 @@ class BatchStepper:
         # one desired velocity for the command frame and the base-velocity term
         want = (
             self._desired_velocity(base_xy, yaw)
-            if command_frame or "base_velocity" in self.weights or "goal_hold" in self.weights
+            if command_frame or "base_velocity" in self.weights
             else None
         )
         vel_yaw = yaw
@@ -513,7 +516,7 @@ class BatchStepper:
             gravity_body=gravity,
             base_height=base[:, 2] if ground is None else base[:, 2] - ground[:, 0],
             base_vel=lin_world,
-            base_vel_target=desired_vel if "base_velocity" in w or "goal_hold" in w else None,
+            base_vel_target=desired_vel if "base_velocity" in w else None,
             joint_torque=self._force[:, idx.actuators],
             joint_vel=self._qvel[:, idx.qvel_joints],
             joint_pos=joint_pos,
@@ -545,10 +548,11 @@ class BatchStepper:
             s.contact_ref = np.mod(phase[:, None] + PAIR_OFFSET, 1.0) < 0.5
         if "heading" in w:
             s.goal_dir_body = self._goal_dir_body(rot, base_xy)
-        if "goal_position" in w or ("goal_hold" in w and self.task.uses_goal):
+        if "goal_position" in w:
             s.goal_xy = self._goal
             s.goal_position_radius = self.cfg.goal_position_radius
-            s.goal_reached = self.cfg.goal_reached
+        if self.envs[0]._holds:
+            s.goal_hold_error = goals.hold_error(self._hold, base_xy, self._goal)
         return s
 
     def _ground_under(self, base_xy: np.ndarray, feet: bool) -> np.ndarray:

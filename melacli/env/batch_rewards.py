@@ -60,7 +60,7 @@ class BatchRewardInputs:
     yaw_rate_alpha: float = ALPHA["yaw_velocity"]  # 1/(rad/s)^2 (``env.yaw_rate_alpha``)
     goal_position_radius: float = 0.0  # m (``env.goal_position_radius``; the paper: 0)
     foot_stumbles: np.ndarray | None = None  # (n, 4) bool, feet against a face
-    goal_reached: float = 0.0  # m (``env.goal_reached``: the goal_hold term's reach)
+    goal_hold_error: np.ndarray | None = None  # (n, 2) m from the goal_hold anchor, NaN: not held
 
 
 def _need(x: np.ndarray | None, name: str) -> np.ndarray:
@@ -142,14 +142,12 @@ def goal_position(s: BatchRewardInputs) -> np.ndarray:
 
 
 def goal_hold(s: BatchRewardInputs) -> np.ndarray:
-    """Within ``goal_reached`` of the goal phi(horizontal base velocity, the desired one), else
-    1 (1 everywhere with no goal)."""
-    if s.goal_xy is None:
+    """phi(displacement from the goal_hold anchor, 0) per row; 1 where not held."""
+    if s.goal_hold_error is None:
         return np.ones(s.base_height.shape[0])
-    d = s.goal_xy - s.base_xy
-    near = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= s.goal_reached * s.goal_reached
-    want = _need(s.base_vel_target, "base_vel_target")
-    return np.where(near, phi(s.base_vel[:, :2], want[:, :2], ALPHA["base_velocity"]), 1.0)
+    err = s.goal_hold_error
+    free = np.isnan(err[:, 0])
+    return np.where(free, 1.0, phi(np.where(free[:, None], 0.0, err), 0.0, ALPHA["foot_placement"]))
 
 
 def foot_stumble(s: BatchRewardInputs) -> np.ndarray:

@@ -49,9 +49,10 @@ class RewardWeights(StrictModel):
     goal_hold: float = Field(
         0.0,
         ge=0,
-        description="within env.goal_reached of the goal, phi of the horizontal base velocity "
-        "vs the goal's own (base_velocity's width), 1 farther: turning on the spot at a near "
-        "goal without walking onto it; not in the paper",
+        description="phi of the trunk's displacement from where it first came within "
+        "env.goal_reached of the goal (relative to the goal; foot placement's width), 1 before "
+        "that or once 0.3 m beyond reach: turning on the spot at a near goal without walking "
+        "onto it or away; not in the paper",
     )
 
 

@@ -67,3 +67,31 @@ def ahead(base_xy: np.ndarray, heading: float, distance_m: float) -> np.ndarray:
     return np.array(
         [base_xy[0] + distance_m * math.cos(heading), base_xy[1] + distance_m * math.sin(heading)]
     )
+
+
+HOLD_RELEASE_M = 0.3
+"""The goal_hold anchor is released once the trunk is this much farther (m) from the goal than
+``env.goal_reached`` (the goal ran away); nearer, walking off does not free the robot of it."""
+
+
+def update_hold(offset: np.ndarray, base_xy: np.ndarray, goal: np.ndarray, reach: float) -> None:
+    """Advance the ``goal_hold`` anchor in place, one env or a batch alike.
+
+    ``offset`` (2,) or (n, 2): the trunk's position relative to the goal (m) when it came within
+    ``reach`` (``env.goal_reached``) of it, NaN while not held; ``base_xy`` and ``goal`` the
+    same shapes (m, world). An unheld row within reach is anchored at its current offset; a held
+    one farther than ``reach + HOLD_RELEASE_M`` is released."""
+    d = np.asarray(base_xy) - np.asarray(goal)
+    dist2 = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
+    held = ~np.isnan(offset[..., 0])
+    far = reach + HOLD_RELEASE_M
+    release = held & (dist2 > far * far)
+    anchor = ~held & (dist2 <= reach * reach)
+    offset[release] = np.nan
+    offset[anchor] = d[anchor]
+
+
+def hold_error(offset: np.ndarray, base_xy: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """(2,) or (n, 2) the trunk's displacement (m) from its anchor (``update_hold``), NaN rows
+    while not held."""
+    return np.asarray(base_xy) - np.asarray(goal) - offset

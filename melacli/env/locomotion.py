@@ -141,6 +141,9 @@ class LocomotionEnv(gym.Env):
         self.goal = np.zeros(2)
         self.goal_vel = np.zeros(2)
         """(2,) the goal's world velocity this episode (m/s; ``env.goal_motion``, else 0)."""
+        self._holds = "goal_hold" in self.weights and self.spec_task.uses_goal
+        self.hold_offset = np.full(2, np.nan)
+        """The goal_hold anchor (m, trunk minus goal), NaN while not held (goals.update_hold)."""
         self._goal_moves = self.spec_task.uses_goal and self.cfg.goal_motion[1] > 0
         self.init_pose = ""
         self._bad_qacc = 0
@@ -297,6 +300,8 @@ class LocomotionEnv(gym.Env):
         self.t = 0.0
         self.steps = 0
         self._bad_qacc = self.physics.instability_count()
+        self.hold_offset = np.full(2, np.nan)
+        self.update_hold()
         info = {"pose": mode, "goal": self.goal.copy()}
         if self.randomizer is not None:
             info["randomization"] = self.randomization.copy()
@@ -314,6 +319,14 @@ class LocomotionEnv(gym.Env):
             self.goal = self.goal + self.goal_vel * self.period
         elif self.trot_goal_m > 0:
             self._place_trot_goal()
+        self.update_hold()
+
+    def update_hold(self) -> None:
+        """Advance the goal_hold anchor (``env.reward.goal_hold``; nothing when it is 0)."""
+        if self._holds:
+            goals.update_hold(
+                self.hold_offset, self.physics.base_pos()[:2], self.goal, self.cfg.goal_reached
+            )
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
@@ -433,9 +446,7 @@ class LocomotionEnv(gym.Env):
             gravity_body=p.gravity_in_body(),
             base_height=base_height,
             base_vel=p.base_lin_vel_world(),
-            base_vel_target=(
-                self.desired_velocity() if "base_velocity" in w or "goal_hold" in w else _ZERO3
-            ),
+            base_vel_target=self.desired_velocity() if "base_velocity" in w else _ZERO3,
             joint_torque=p.joint_torque(),
             joint_vel=p.joint_vel(),
             joint_pos=p.joint_pos(),
@@ -451,16 +462,14 @@ class LocomotionEnv(gym.Env):
             joint_pos_ref=(self._joint_pos_ref(phase) if "joint_reference" in w else None),
             contact_ref=self.gait.contact_reference(phase) if "contact_reference" in w else None,
             goal_dir_body=goal_dir,
-            goal_xy=(
-                self.goal
-                if "goal_position" in w or ("goal_hold" in w and self.spec_task.uses_goal)
-                else None
-            ),
+            goal_xy=self.goal if "goal_position" in w else None,
             yaw_rate_target=self.desired_yaw_rate() if "yaw_velocity" in w else 0.0,
             yaw_rate_alpha=self.cfg.yaw_rate_alpha,
             goal_position_radius=self.cfg.goal_position_radius,
             foot_stumbles=p.foot_stumbles(self._stumble_cos) if "foot_stumble" in w else None,
-            goal_reached=self.cfg.goal_reached,
+            goal_hold_error=(
+                goals.hold_error(self.hold_offset, base[:2], self.goal) if self._holds else None
+            ),
         )
 
     # --- exact save / restore (resumable training) -------------------------------------------
@@ -481,6 +490,7 @@ class LocomotionEnv(gym.Env):
             "yaw0": self.yaw0,
             "goal": self.goal.copy(),
             "goal_vel": self.goal_vel.copy(),
+            "hold_offset": self.hold_offset.copy(),
             "init_pose": self.init_pose,
             "rng": self.np_random.bit_generator.state,
             "randomize": None if self.randomizer is None else self.randomizer.get_state(),
@@ -499,6 +509,7 @@ class LocomotionEnv(gym.Env):
         self.yaw0 = float(state.get("yaw0", 0.0))
         self.goal = np.array(state["goal"])
         self.goal_vel = np.array(state.get("goal_vel", (0.0, 0.0)))
+        self.hold_offset = np.array(state.get("hold_offset", (np.nan, np.nan)), dtype=np.float64)
         self.init_pose = str(state["init_pose"])
         self.np_random.bit_generator.state = state["rng"]
         if self.randomizer is not None and state.get("randomize") is not None:

@@ -73,7 +73,7 @@ class RewardInputs:
     yaw_rate_alpha: float = ALPHA["yaw_velocity"]  # 1/(rad/s)^2 (``env.yaw_rate_alpha``)
     goal_position_radius: float = 0.0  # m (``env.goal_position_radius``; the paper: 0)
     foot_stumbles: np.ndarray | None = None  # (4,) bool, feet against a face (``env.stumble_deg``)
-    goal_reached: float = 0.0  # m (``env.goal_reached``: the goal_hold term's reach)
+    goal_hold_error: np.ndarray | None = None  # (2,) m from the goal_hold anchor; None: not held
 
 
 def base_pose(s: RewardInputs) -> float:
@@ -154,16 +154,14 @@ def goal_position(s: RewardInputs) -> float:
 
 
 def goal_hold(s: RewardInputs) -> float:
-    """Within ``goal_reached`` (m) of the goal, phi(horizontal base velocity, the desired one:
-    the goal's own), with base velocity's width; 1 farther away or with no goal. Standing
-    still at a near goal, turning to it on the spot without walking onto it (not in the paper)."""
-    if s.goal_xy is None:
+    """phi(the trunk's displacement from where it first came within ``env.goal_reached`` of the
+    goal, 0), relative to the goal (so it moves with a moving goal), with foot placement's width
+    (0.1 m: 0.83); 1 while not held (``melacli.env.goals.update_hold``: never near yet, or the
+    goal ran away). Turning on the spot at a near goal without walking onto it or off it (not
+    in the paper)."""
+    if s.goal_hold_error is None or math.isnan(float(s.goal_hold_error[0])):
         return 1.0
-    dx = float(s.goal_xy[0] - s.base_xy[0])
-    dy = float(s.goal_xy[1] - s.base_xy[1])
-    if dx * dx + dy * dy > s.goal_reached * s.goal_reached:
-        return 1.0
-    return phi(s.base_vel[:2], s.base_vel_target[:2], ALPHA["base_velocity"])
+    return phi(s.goal_hold_error, 0.0, ALPHA["foot_placement"])
 
 
 def foot_stumble(s: RewardInputs) -> float:
