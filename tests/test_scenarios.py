@@ -498,6 +498,30 @@ def test_turning_rate_is_the_mean_yaw_rate_until_the_turn_is_nearly_done() -> No
     assert math.isnan(_turn_rate(t, short, 0.0, rows_l, math.pi / 2))
 
 
+def test_on_the_spot_bearing_error_is_against_the_target_seen_from_the_trunk() -> None:
+    """The heading reaches +90 deg and holds; the trunk has walked 0.1 m towards -x by the
+    end of the first phase, so the target at (0, 0.25) lies at atan2(0.25, 0.1) = 68.2 deg:
+    the scored heading error is 0 and the bearing error 21.8 deg. In the second phase the
+    target is dead ahead of a heading of 0: both errors 0."""
+    from melacli.eval.scenarios.locomotion import SteeringOnSpot
+
+    s = get_scenario("steering-on-spot")
+    assert isinstance(s, SteeringOnSpot)
+    p = s.params()
+    t = np.round(np.arange(0.04, 12.0001, 0.04), 10)
+    yaw = np.where(t <= 6.0 + 1e-9, np.minimum(t, math.pi / 2), 0.0)
+    rpy = np.stack([np.zeros_like(t), np.zeros_like(t), yaw], axis=1)
+    base = np.zeros((len(t), 3))
+    base[:, 0] = np.where(t <= 6.0 + 1e-9, -0.1 * np.minimum(t / 3.0, 1.0), -0.1)
+    goal = np.where((t <= 6.0 + 1e-9)[:, None], [0.0, 0.25], [0.15, 0.0])
+    tr = em.Trace(data={"time": t, "rpy": rpy, "base_pos": base, "goal": goal})
+    f = s._bearing_figures(tr, p)
+    assert f["bearing_error_left_end_deg"] == pytest.approx(
+        90 - math.degrees(math.atan2(0.25, 0.1))
+    )
+    assert f["bearing_error_right_end_deg"] == pytest.approx(0.0, abs=1e-9)
+
+
 @pytest.mark.parametrize(
     ("direction", "axis", "sign"), [("left", 1, 1.0), ("right", 1, -1.0), ("front", 0, 1.0)]
 )

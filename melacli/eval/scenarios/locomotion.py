@@ -186,9 +186,27 @@ class SteeringOnSpot(Scenario):
         )
         return out
 
+    def _bearing_figures(self, tr: em.Trace, p: SteeringParams) -> dict[str, float]:
+        """Per phase: the mean |heading - the target's bearing from the trunk| (deg) over its
+        last 0.5 s. Beside the scored ``heading_error_*`` (against the bearing the target had
+        from the start), it tells a turn that faces the target from one whose trunk walked
+        until the target's bearing moved: with the target 0.25 m away, 0.1 m of drift sideways
+        moves its bearing by about 20 deg."""
+        t = tr["time"]
+        out: dict[str, float] = {}
+        for name, _lo, hi, _sign in p.phases():
+            end = (t > hi - 0.5 + 1e-9) & (t <= hi + 1e-9)
+            if not end.any():
+                out[f"bearing_error_{name}_end_deg"] = float("nan")
+                continue
+            d = tr["goal"][end, :2] - tr["base_pos"][end, :2]
+            err = em.wrap_angle(tr["rpy"][end, 2] - np.arctan2(d[:, 1], d[:, 0]))
+            out[f"bearing_error_{name}_end_deg"] = float(np.degrees(np.abs(err).mean()))
+        return out
+
     def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
         assert isinstance(p, SteeringParams)
-        return self._phase_figures(tr, p)
+        return {**self._phase_figures(tr, p), **self._bearing_figures(tr, p)}
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """At the end of each phase (mean over its last 0.5 s) the heading is within
@@ -222,6 +240,10 @@ class SteeringCommand(SteeringOnSpot):
             return p.radius_m * np.array([math.cos(side), math.sin(side)])
         h = env.physics.yaw() + side
         return env.physics.base_pos()[:2] + p.radius_m * np.array([math.cos(h), math.sin(h)])
+
+    def extra_metrics(self, tr, p):  # type: ignore[no-untyped-def]
+        assert isinstance(p, SteeringParams)
+        return self._phase_figures(tr, p)  # the target never lines up: no bearing figures
 
     def success(self, tr: em.Trace, p: ScenarioParams) -> bool:
         """Each phase turns the heading by at least 0.9 x angle_deg (90 deg) its way (the
