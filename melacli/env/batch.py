@@ -181,7 +181,6 @@ class BatchStepper:
         self._bad0 = np.zeros(n, dtype=np.int64)
         self._goal = np.zeros((n, 2))
         self._goal_vel = np.zeros((n, 2))
-        self._hold = np.full((n, 2), np.nan)
         self._randomized = all(e.randomizer is not None for e in envs)
         self._motors = [e.motor for e in envs]
         self._plain_motor = all(mm.kind == "peak" for mm in self._motors)
@@ -210,7 +209,6 @@ class BatchStepper:
             self._phase0[i] = e.phase0
             self._yaw0[i] = e.yaw0
             self._bad0[i] = e._bad_qacc
-            self._hold[i] = e.hold_offset
 
     def goals(self) -> np.ndarray:
         """(n, 2) each env's goal (world, m) as read at the last :meth:`physics` call."""
@@ -267,7 +265,6 @@ class BatchStepper:
             env.advance_goal()
             self._goal[i] = env.goal
             self._goal_vel[i] = env.goal_vel
-            self._hold[i] = env.hold_offset
 
     # --- the batch computation -----------------------------------------------------------------
     def _contact_flags(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
@@ -551,8 +548,9 @@ class BatchStepper:
         if "goal_position" in w:
             s.goal_xy = self._goal
             s.goal_position_radius = self.cfg.goal_position_radius
-        if self.envs[0]._holds:
-            s.goal_hold_error = goals.hold_error(self._hold, base_xy, self._goal)
+        if self.envs[0]._holds:  # each env's anchor, advanced by its advance_goal in physics()
+            hold = np.stack([e.hold_offset for e in self.envs])
+            s.goal_hold_error = goals.hold_error(hold, base_xy, self._goal)
         return s
 
     def _ground_under(self, base_xy: np.ndarray, feet: bool) -> np.ndarray:

@@ -313,8 +313,9 @@ class LocomotionEnv(gym.Env):
         return float((self.phase0 + self.t / self.gait.period) % 1.0)
 
     def advance_goal(self) -> None:
-        """Move a moving goal (``env.goal_motion``) by one policy period; fixed goals stay.
-        Both env paths call it once a step, after the physics."""
+        """Move a moving goal (``env.goal_motion``) by one policy period; fixed goals stay;
+        then advance the goal_hold anchor. Both env paths call it once a step, after the
+        physics."""
         if self._goal_moves:
             self.goal = self.goal + self.goal_vel * self.period
         elif self.trot_goal_m > 0:

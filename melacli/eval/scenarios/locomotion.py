@@ -9,6 +9,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, field_validator
 
+from melacli.env import steering
 from melacli.eval import metrics as em
 from melacli.eval.gait import gait_metrics, heading_drift_deg
 from melacli.eval.scenarios.base import (
@@ -109,6 +110,17 @@ class SteeringParams(ScenarioParams):
         return (a, 0.0, self.switch_s, sign[a]), (b, self.switch_s, self.episode_s, sign[b])
 
 
+PHASE_END_S = 0.5
+"""A steering phase's end figures are means over its last this many seconds."""
+
+
+def _phase_rows(t: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """(the steps of the phase (lo, hi] (s), those of its last :data:`PHASE_END_S`) of the
+    times ``t`` (T,), as bool masks (T,)."""
+    rows = (t > lo + 1e-9) & (t <= hi + 1e-9)
+    return rows, rows & (t > hi - PHASE_END_S)
+
+
 TURN_REACH = 0.9
 """Share of the commanded heading change that ends a turn for the turning rate."""
 
@@ -159,10 +171,8 @@ class SteeringOnSpot(Scenario):
         t, yaw_rate = tr["time"], tr["yaw_rate"]
         yaw = np.unwrap(tr["rpy"][:, 2]) if len(tr) else np.zeros(0)
         out: dict[str, float] = {}
-        last = 0.5
         for name, lo, hi, sign in p.phases():
-            rows = (t > lo + 1e-9) & (t <= hi + 1e-9)
-            end = rows & (t > hi - last)
+            rows, end = _phase_rows(t, lo, hi)
             out[f"yaw_rate_{name}_rad_s"] = float(yaw_rate[rows].mean()) if rows.any() else 0.0
             out[f"turn_rate_{name}_rad_s"] = _turn_rate(
                 t, yaw, lo, rows, sign * math.radians(p.angle_deg)
@@ -192,15 +202,15 @@ class SteeringOnSpot(Scenario):
         from the start), it tells a turn that faces the target from one whose trunk walked
         until the target's bearing moved: with the target 0.25 m away, 0.1 m of drift sideways
         moves its bearing by about 20 deg."""
-        t = tr["time"]
         out: dict[str, float] = {}
-        for name, _lo, hi, _sign in p.phases():
-            end = (t > hi - 0.5 + 1e-9) & (t <= hi + 1e-9)
+        for name, lo, hi, _sign in p.phases():
+            _, end = _phase_rows(tr["time"], lo, hi)
             if not end.any():
                 out[f"bearing_error_{name}_end_deg"] = float("nan")
                 continue
-            d = tr["goal"][end, :2] - tr["base_pos"][end, :2]
-            err = em.wrap_angle(tr["rpy"][end, 2] - np.arctan2(d[:, 1], d[:, 0]))
+            err, _ = steering.bearing_error(
+                tr["rpy"][end, 2], tr["base_pos"][end, :2], tr["goal"][end, :2]
+            )
             out[f"bearing_error_{name}_end_deg"] = float(np.degrees(np.abs(err).mean()))
         return out
 

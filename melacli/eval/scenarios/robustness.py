@@ -110,6 +110,13 @@ class MotorFailure(DisturbanceScenario):
             m.actuator_biasprm[ids] = state["bias"]
 
 
+def set_floor_friction(spec: mujoco.MjSpec, friction: float) -> None:
+    """Set the floor's sliding friction (its torsional and rolling friction kept); the floor
+    has priority 1, so its friction is every contact's with it."""
+    floor = spec.geom("floor")
+    floor.friction = [friction, floor.friction[1], floor.friction[2]]
+
+
 class SlipperyParams(LocomotionParams):
     friction: float = Field(0.1, gt=0, le=2, description="floor sliding friction")
     allow_falls: bool = Field(True, description="a recovered fall still counts as success")
@@ -122,8 +129,7 @@ class Slippery(LocomotionScenario):
 
     def edit_spec(self, spec, p, rng):  # type: ignore[no-untyped-def]
         assert isinstance(p, SlipperyParams)
-        floor = spec.geom("floor")
-        floor.friction = [p.friction, floor.friction[1], floor.friction[2]]
+        set_floor_friction(spec, p.friction)
 
 
 class BoxParams(DisturbanceParams):
@@ -270,8 +276,7 @@ class Push(DisturbanceScenario):
     def edit_spec(self, spec, p, rng):  # type: ignore[no-untyped-def]
         assert isinstance(p, PushParams)
         if p.friction != 1.0:
-            floor = spec.geom("floor")
-            floor.friction = [p.friction, floor.friction[1], floor.friction[2]]
+            set_floor_friction(spec, p.friction)
 
     def goal_at(self, env, t, p, state):  # type: ignore[no-untyped-def]
         assert isinstance(p, PushParams)
