@@ -610,6 +610,31 @@ def test_near_goals_share_and_distance(make_env) -> None:
     assert 0.35 < np.mean(close) < 0.65
 
 
+def test_near_goal_episodes_start_standing(make_env) -> None:
+    """``goal_near_stand`` 1: every episode that would start trotting towards a near goal
+    starts standing still in the nominal pose instead; fall starts keep their pose, far goals
+    their trot, and share 0 draws nothing (the same goals and starts as before)."""
+    env = make_env("target-following", goal_near_share=1.0, goal_near_stand=1.0)
+    starts = set()
+    for seed in range(30):
+        _, info = env.reset(seed=seed)
+        starts.add(info["pose"])
+        assert info["pose"] != "gait"
+        if info["pose"] == "stand":
+            assert np.abs(env.physics.data.qvel).max() == 0.0
+            gap = info["goal"] - env.physics.base_pos()[:2]
+            assert float(np.hypot(*gap)) <= 0.3 + 1e-9
+    assert "stand" in starts and len(starts) > 2  # fall poses are still drawn
+    far = make_env("target-following", goal_near_stand=1.0)
+    assert "gait" in {far.reset(seed=s)[1]["pose"] for s in range(20)}
+    off = make_env("target-following", goal_near_share=1.0)
+    on = make_env("target-following", goal_near_share=1.0, goal_near_stand=0.0)
+    for seed in range(5):
+        a, b = off.reset(seed=seed), on.reset(seed=seed)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1]["goal"], b[1]["goal"])
+
+
 def test_goal_motion_range_is_checked() -> None:
     from melacli.env.config import EnvConfig
 

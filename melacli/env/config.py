@@ -364,6 +364,14 @@ class EnvConfig(StrictModel):
         "asks); 0: none (the paper)",
     )
     goal_near_m: Range = Field((0.15, 0.3), description="distance range of those near goals (m)")
+    goal_near_stand: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="share of the target-following episodes that would start trotting with a "
+        "goal within goal_near_m's upper bound that start standing still in the nominal pose "
+        "instead (steering-on-spot's start); 0: none (the paper's trot starts)",
+    )
     goal_obs_max_m: float = Field(
         0.0,
         ge=0.0,

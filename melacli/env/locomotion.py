@@ -290,6 +290,13 @@ class LocomotionEnv(gym.Env):
             self.goal = np.asarray(opts["goal"], dtype=np.float64)
         elif self.spec_task.uses_goal:
             self.goal = goals.draw_goal(self.cfg, self.terrain, self.physics.base_pos()[:2], rng)
+            if mode == "gait" and opts.get("pose") is None and self._stands_for_goal(rng):
+                p = poses.NOMINAL
+                q = p.joints + rng.uniform(-noise, noise, 12)
+                poses.place(self.physics, q, p.roll, p.pitch, yaw)
+                mode = self.init_pose = p.name
+                mujoco.mj_forward(m, d)
+                self.filter.reset(self.physics.joint_reference())
         elif self.trot_goal_m > 0:
             self._place_trot_goal()
         else:
@@ -306,6 +313,18 @@ class LocomotionEnv(gym.Env):
         if self.randomizer is not None:
             info["randomization"] = self.randomization.copy()
         return self._observation(), info
+
+    def _stands_for_goal(self, rng: np.random.Generator) -> bool:
+        """Whether this episode, drawn to start trotting, starts standing still instead
+        (``env.goal_near_stand``): only for a goal within ``goal_near_m``'s upper bound of the
+        trunk, in that share of them; no draw when the share is 0, so the paper's seeds stay."""
+        share = self.cfg.goal_near_stand
+        if share <= 0:
+            return False
+        gap = self.goal - self.physics.base_pos()[:2]
+        if float(gap @ gap) > self.cfg.goal_near_m[1] ** 2:
+            return False
+        return bool(rng.random() < share)
 
     @property
     def phase(self) -> float:
