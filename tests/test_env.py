@@ -635,6 +635,41 @@ def test_near_goal_episodes_start_standing(make_env) -> None:
         np.testing.assert_array_equal(a[1]["goal"], b[1]["goal"])
 
 
+def test_near_goal_switches_once(make_env) -> None:
+    """``goal_near_switch`` 1: a near goal stays until the drawn switch step, then jumps to a
+    point goal_near_m from the trunk, once; the switch survives get_state / set_state, and far
+    goals never switch."""
+    cfg = {"goal_near_share": 1.0, "goal_near_switch": 1.0, "goal_near_switch_s": (0.4, 0.4)}
+    env = make_env("target-following", **cfg)
+    twin = make_env("target-following", **cfg)
+    zero = np.zeros(12)
+    for seed in range(3):
+        _, info = env.reset(seed=seed, options={"pose": "stand"})
+        first = info["goal"].copy()
+        assert env.goal_switch[0] == 10  # 0.4 s at 25 Hz
+        for k in range(1, 11):
+            if k == 5:
+                twin.reset(seed=99)
+                twin.set_state(env.get_state())
+            env.step(zero)
+            if k < 10:
+                np.testing.assert_array_equal(env.goal, first)
+        gap = env.goal - env.physics.base_pos()[:2]
+        assert 0.15 - 1e-9 <= float(np.hypot(*gap)) <= 0.3 + 1e-9
+        assert not np.array_equal(env.goal, first) and np.isnan(env.goal_switch).all()
+        for _ in range(6):  # steps 5-10, as env took after the snapshot
+            twin.step(zero)
+        np.testing.assert_array_equal(twin.goal, env.goal)  # restored mid-way, same switch
+        moved = env.goal.copy()
+        for _ in range(15):
+            env.step(zero)
+        np.testing.assert_array_equal(env.goal, moved)
+    far = make_env("target-following", goal_near_switch=1.0)
+    for seed in range(5):
+        far.reset(seed=seed)
+        assert np.isnan(far.goal_switch).all()
+
+
 def test_goal_motion_range_is_checked() -> None:
     from melacli.env.config import EnvConfig
 

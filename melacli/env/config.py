@@ -372,6 +372,18 @@ class EnvConfig(StrictModel):
         "goal within goal_near_m's upper bound that start standing still in the nominal pose "
         "instead (steering-on-spot's start); 0: none (the paper's trot starts)",
     )
+    goal_near_switch: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="share of the target-following episodes with a fixed goal within "
+        "goal_near_m's upper bound whose goal then moves once, at a time drawn in "
+        "goal_near_switch_s, to a new point goal_near_m from the trunk at any bearing from its "
+        "heading (steering-on-spot's second turn); 0: none (the paper)",
+    )
+    goal_near_switch_s: Range = Field(
+        (3.0, 7.0), description="time range of that goal switch (s from the start)"
+    )
     goal_obs_max_m: float = Field(
         0.0,
         ge=0.0,

@@ -145,6 +145,9 @@ class LocomotionEnv(gym.Env):
         self.hold_offset = np.full(2, np.nan)
         """The goal_hold anchor (m, trunk minus goal), NaN while not held (goals.update_hold)."""
         self._goal_moves = self.spec_task.uses_goal and self.cfg.goal_motion[1] > 0
+        self.goal_switch = np.full(3, np.nan)
+        """``env.goal_near_switch``: (steps to go, distance m, bearing rad from the heading) of
+        this episode's goal switch, NaN when it has none or it happened."""
         self.init_pose = ""
         self._bad_qacc = 0
 
@@ -290,7 +293,11 @@ class LocomotionEnv(gym.Env):
             self.goal = np.asarray(opts["goal"], dtype=np.float64)
         elif self.spec_task.uses_goal:
             self.goal = goals.draw_goal(self.cfg, self.terrain, self.physics.base_pos()[:2], rng)
-            if mode == "gait" and opts.get("pose") is None and self._stands_for_goal(rng):
+            if (
+                mode == "gait"
+                and opts.get("pose") is None
+                and self._near_draw(self.cfg.goal_near_stand, rng)
+            ):
                 p = poses.NOMINAL
                 q = p.joints + rng.uniform(-noise, noise, 12)
                 poses.place(self.physics, q, p.roll, p.pitch, yaw)
@@ -304,6 +311,18 @@ class LocomotionEnv(gym.Env):
         self.goal_vel = np.zeros(2)
         if self._goal_moves and "goal" not in opts:  # scenarios move their goals themselves
             self.goal_vel = goals.draw_goal_velocity(self.cfg, rng)
+        self.goal_switch = np.full(3, np.nan)
+        if (
+            "goal" not in opts
+            and not self._goal_moves
+            and self._near_draw(self.cfg.goal_near_switch, rng)
+        ):
+            lo, hi = self.cfg.goal_near_switch_s
+            self.goal_switch[:] = (
+                max(1, round(rng.uniform(lo, hi) * self.cfg.policy_hz)),
+                rng.uniform(*self.cfg.goal_near_m),
+                rng.uniform(-np.pi, np.pi),
+            )
         self.t = 0.0
         self.steps = 0
         self._bad_qacc = self.physics.instability_count()
@@ -314,12 +333,12 @@ class LocomotionEnv(gym.Env):
             info["randomization"] = self.randomization.copy()
         return self._observation(), info
 
-    def _stands_for_goal(self, rng: np.random.Generator) -> bool:
-        """Whether this episode, drawn to start trotting, starts standing still instead
-        (``env.goal_near_stand``): only for a goal within ``goal_near_m``'s upper bound of the
-        trunk, in that share of them; no draw when the share is 0, so the paper's seeds stay."""
-        share = self.cfg.goal_near_stand
-        if share <= 0:
+    def _near_draw(self, share: float, rng: np.random.Generator) -> bool:
+        """Whether this episode gets an option for near goals (``env.goal_near_stand``: a
+        start standing still; ``env.goal_near_switch``: one goal switch): only when the goal is
+        within ``goal_near_m``'s upper bound of the trunk (target following), in ``share`` of
+        those episodes; no draw when the share is 0, so the paper's seeds stay."""
+        if share <= 0 or not self.spec_task.uses_goal:
             return False
         gap = self.goal - self.physics.base_pos()[:2]
         if float(gap @ gap) > self.cfg.goal_near_m[1] ** 2:
@@ -339,6 +358,13 @@ class LocomotionEnv(gym.Env):
             self.goal = self.goal + self.goal_vel * self.period
         elif self.trot_goal_m > 0:
             self._place_trot_goal()
+        elif self.goal_switch[0] > 0:
+            self.goal_switch[0] -= 1
+            if self.goal_switch[0] == 0:
+                _, r, bearing = self.goal_switch
+                h = self.physics.yaw() + bearing
+                self.goal = self.physics.base_pos()[:2] + r * np.array([math.cos(h), math.sin(h)])
+                self.goal_switch[:] = np.nan
         self.update_hold()
 
     def update_hold(self) -> None:
@@ -511,6 +537,7 @@ class LocomotionEnv(gym.Env):
             "goal": self.goal.copy(),
             "goal_vel": self.goal_vel.copy(),
             "hold_offset": self.hold_offset.copy(),
+            "goal_switch": self.goal_switch.copy(),
             "init_pose": self.init_pose,
             "rng": self.np_random.bit_generator.state,
             "randomize": None if self.randomizer is None else self.randomizer.get_state(),
@@ -530,6 +557,7 @@ class LocomotionEnv(gym.Env):
         self.goal = np.array(state["goal"])
         self.goal_vel = np.array(state.get("goal_vel", (0.0, 0.0)))
         self.hold_offset = np.array(state.get("hold_offset", (np.nan, np.nan)), dtype=np.float64)
+        self.goal_switch = np.array(state.get("goal_switch", (np.nan,) * 3), dtype=np.float64)
         self.init_pose = str(state["init_pose"])
         self.np_random.bit_generator.state = state["rng"]
         if self.randomizer is not None and state.get("randomize") is not None:
