@@ -86,6 +86,50 @@ def test_labels_from_observations_use_world_yaw_rate() -> None:
     np.testing.assert_allclose(S.yaw_rate_world(obs[:, 12:15], obs[:, 15:18]), [0.9, 0.0])
 
 
+def test_stride_mean_by_hand_and_within_episodes() -> None:
+    # 25 Hz, 0.6 s -> 15 steps centred (7 each side), cut at the episode's ends
+    w = np.array([1.0, 2.0, 3.0, 10.0, 20.0])
+    ep = np.array([0, 0, 0, 1, 1])
+    np.testing.assert_allclose(S.stride_mean(w, ep, 25.0), [2.0, 2.0, 2.0, 15.0, 15.0])
+    np.testing.assert_allclose(S.stride_mean(w, ep, 25.0, window_s=0.12), [1.5, 2.0, 2.5, 15, 15])
+    np.testing.assert_allclose(S.stride_mean(w, ep, 25.0, window_s=0.0), w)
+
+
+def test_a_trot_swinging_its_heading_is_not_turning() -> None:
+    """The trot's stride-to-stride yaw swing (+-0.6 rad/s, 0.6 s period) at 0.35 m/s is large-
+    step trotting, a steady 0.5 rad/s turn is turning left: the rollouts label on the yaw rate
+    averaged over one gait period (per step, half the swing's steps read as turns)."""
+    from melacli.analysis.rollout import Traces
+
+    t = np.arange(100) / 25.0
+    swing = 0.6 * np.sin(2 * np.pi * t / 0.6)
+    n = len(t) * 2
+
+    def traces(yaw_rate: np.ndarray) -> Traces:
+        z = np.zeros((n, 12))
+        return Traces(
+            obs=np.zeros((n, 25), np.float32),
+            episode=np.repeat([0, 1], len(t)),
+            time_s=np.tile(t, 2),
+            gravity=np.tile([0.0, 0.0, -1.0], (n, 1)),
+            lin_vel=np.tile([0.35, 0.0, 0.0], (n, 1)),
+            yaw_rate=yaw_rate,
+            height=np.full(n, 0.48),
+            joint_pos=z,
+            reference=z,
+            action=z,
+            disturbance=np.zeros(n, bool),
+        )
+
+    labels = traces(np.r_[swing, np.full(len(t), 0.5)]).skills()
+    per_step = S.label_skills(
+        np.tile([0.0, 0.0, -1.0], (n, 1)), [[0.35, 0, 0]] * n, np.r_[swing, swing]
+    )
+    inner = slice(7, len(t) - 7)  # full windows; at an episode's ends the window is cut
+    assert (labels[inner] == 7).all() and (labels[len(t) :] == 4).all()
+    assert 0.3 < np.isin(per_step, (4, 5)).mean() < 0.7
+
+
 def test_segments_split_at_episode_changes() -> None:
     segs = S.segments(np.array([1, 1, 2, 2, 2, 2]), np.array([0, 0, 0, 0, 1, 1]))
     assert segs.tolist() == [[0, 2, 1], [2, 4, 2], [4, 6, 2]]

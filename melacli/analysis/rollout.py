@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from melacli.analysis.skills import label_skills, yaw_rate_world
+from melacli.analysis.skills import label_skills, stride_mean, yaw_rate_world
 from melacli.env import layout
 from melacli.errors import MelaError
 from melacli.export import SourcePolicy, load_source, single_thread
@@ -74,8 +74,10 @@ class Traces:
         return len(self.obs)
 
     def skills(self) -> np.ndarray:
-        """(T,) motor-skill labels (:mod:`melacli.analysis.skills`)."""
-        return label_skills(self.gravity, self.lin_vel, self.yaw_rate, self.height)
+        """(T,) motor-skill labels (:mod:`melacli.analysis.skills`), the turning rules on the
+        yaw rate averaged over one gait period within each episode (``stride_mean``)."""
+        w = stride_mean(self.yaw_rate, self.episode, self.policy_hz)
+        return label_skills(self.gravity, self.lin_vel, w, self.height)
 
     def global_time(self) -> np.ndarray:
         """(T,) time running on across episodes (s), for time-series plots."""
@@ -384,7 +386,7 @@ def analysis_config(
     rules = {
         k: getattr(skills, k)
         for k in dir(skills)
-        if k.isupper() and k.endswith(("_GZ", "_GY", "_DEG", "_M", "_M_S", "_RAD_S"))
+        if k.isupper() and k.endswith(("_GZ", "_GY", "_DEG", "_M", "_S"))
     }
     return {
         "analysis": name,

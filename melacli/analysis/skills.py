@@ -19,7 +19,12 @@ viii  large_step_trotting    otherwise
 ====  =====================  ===================================================================
 
 Speeds are the base velocity in the heading frame (m/s); the yaw rate is about the world z axis,
-``-g . omega_body`` (rad/s). When the height is unknown the height rule is skipped. The skills
+``-g . omega_body`` (rad/s), and the rollouts' labels (:meth:`Traces.skills
+<melacli.analysis.rollout.Traces.skills>`) take it averaged over one reference gait period
+centred on the step (:func:`stride_mean`, ``TURN_WINDOW_S``): a trot's heading swings from
+stride to stride, and per step half the steps of the shipped ``mela`` trotting straight on
+``flat`` pass 0.3 rad/s (51 %, 4.7 % averaged), which labelled them turning. When the height is
+unknown the height rule is skipped. The skills
 group into the locomotion modes of fig. S12 (``MODES``): fall recovery (i-iii), standing (iv),
 turning (v-vi) and trotting (vii-viii).
 """
@@ -52,6 +57,10 @@ STAND_SPEED_M_S = 0.08
 """Horizontal speed (m/s) below this, and no turning -> standing balance."""
 TURN_RATE_RAD_S = 0.3
 """|yaw rate| (rad/s) above this -> turning left / right."""
+TURN_WINDOW_S = 0.6
+"""The yaw rate of the turning rules is its mean over this window (s) centred on the step, one
+period of the reference trot (``env.gait.period_s``), so the stride's own yaw swing is not a
+turn."""
 LARGE_STEP_SPEED_M_S = 0.2
 """Forward speed (m/s) at or above this -> large-step trotting, below -> small-step."""
 
@@ -99,6 +108,25 @@ def label_skills(
         v[:, 0] < LARGE_STEP_SPEED_M_S,
     ]
     return np.select(rules, np.arange(len(rules)), default=len(rules)).astype(np.int8)
+
+
+def stride_mean(
+    yaw_rate: np.ndarray, episode: np.ndarray, policy_hz: float, window_s: float = TURN_WINDOW_S
+) -> np.ndarray:
+    """(T,) the centred moving mean of ``yaw_rate`` (T,) over ``window_s`` (s; an odd number of
+    policy steps at ``policy_hz``, at least 1), within each run of equal ``episode`` (T,): at an
+    episode's ends the window is cut to the steps the episode has."""
+    w = np.asarray(yaw_rate, np.float64).reshape(-1)
+    ep = np.asarray(episode).reshape(-1)
+    half = max(0, int(round(window_s * policy_hz)) // 2)
+    out = np.empty_like(w)
+    bounds = np.flatnonzero(np.r_[True, ep[1:] != ep[:-1], True])
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        c = np.r_[0.0, np.cumsum(w[a:b])]
+        i = np.arange(b - a)
+        lo, hi = np.maximum(i - half, 0), np.minimum(i + half + 1, b - a)
+        out[a:b] = (c[hi] - c[lo]) / (hi - lo)
+    return out
 
 
 def label_observations(obs: np.ndarray, height: np.ndarray | None = None) -> np.ndarray:
