@@ -23,7 +23,7 @@ Speeds are the base velocity in the heading frame (m/s); the yaw rate is about t
 <melacli.analysis.rollout.Traces.skills>`) take it averaged over one reference gait period
 centred on the step (:func:`stride_mean`, ``TURN_WINDOW_S``): a trot's heading swings from
 stride to stride, and per step half the steps of the shipped ``mela`` trotting straight on
-``flat`` pass 0.3 rad/s (51 %, 4.7 % averaged), which labelled them turning. When the height is
+``flat`` pass 0.3 rad/s (51 %; 0.4 % averaged), which labelled them turning. When the height is
 unknown the height rule is skipped. The skills
 group into the locomotion modes of fig. S12 (``MODES``): fall recovery (i-iii), standing (iv),
 turning (v-vi) and trotting (vii-viii).

@@ -362,8 +362,9 @@ class LocomotionEnv(gym.Env):
             self.goal_switch[0] -= 1
             if self.goal_switch[0] == 0:
                 _, r, bearing = self.goal_switch
-                h = self.physics.yaw() + bearing
-                self.goal = self.physics.base_pos()[:2] + r * np.array([math.cos(h), math.sin(h)])
+                self.goal = goals.ahead(
+                    self.physics.base_pos()[:2], self.physics.yaw() + bearing, r
+                )
                 self.goal_switch[:] = np.nan
         self.update_hold()
 
