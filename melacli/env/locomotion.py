@@ -276,6 +276,8 @@ class LocomotionEnv(gym.Env):
             a = self.physics.idx.root_qvel
             d.qvel[a : a + 2] = rot_z(yaw) @ np.array([v, 0.0])
             d.qvel[self.physics.idx.qvel_joints] = self.gait.joint_velocity(self.phase0)
+            mujoco.mj_forward(m, d)
+            self.filter.reset(self.physics.joint_reference())
         else:
             if mode not in poses.POSES:
                 from melacli.errors import MelaError
@@ -283,12 +285,8 @@ class LocomotionEnv(gym.Env):
                 raise MelaError(
                     f"pose: '{mode}' unknown; choose gait or one of {', '.join(poses.POSES)}"
                 )
-            p = poses.POSES[mode]
-            q = p.joints + rng.uniform(-noise, noise, 12)
-            poses.place(self.physics, q, p.roll, p.pitch, yaw)
+            self._place_pose(poses.POSES[mode], yaw, rng)
         self.init_pose = mode
-        mujoco.mj_forward(m, d)
-        self.filter.reset(self.physics.joint_reference())
         if "goal" in opts:
             self.goal = np.asarray(opts["goal"], dtype=np.float64)
         elif self.spec_task.uses_goal:
@@ -298,12 +296,8 @@ class LocomotionEnv(gym.Env):
                 and opts.get("pose") is None
                 and self._near_draw(self.cfg.goal_near_stand, rng)
             ):
-                p = poses.NOMINAL
-                q = p.joints + rng.uniform(-noise, noise, 12)
-                poses.place(self.physics, q, p.roll, p.pitch, yaw)
-                mode = self.init_pose = p.name
-                mujoco.mj_forward(m, d)
-                self.filter.reset(self.physics.joint_reference())
+                self._place_pose(poses.NOMINAL, yaw, rng)
+                mode = self.init_pose = poses.NOMINAL.name
         elif self.trot_goal_m > 0:
             self._place_trot_goal()
         else:
@@ -332,6 +326,16 @@ class LocomotionEnv(gym.Env):
         if self.randomizer is not None:
             info["randomization"] = self.randomization.copy()
         return self._observation(), info
+
+    def _place_pose(self, pose: poses.Pose, yaw: float, rng: np.random.Generator) -> None:
+        """Place the robot at rest in ``pose`` facing ``yaw`` (rad), its joints perturbed by up
+        to ``env.init_joint_noise`` (rad, drawn from ``rng``), and reset the action filter to
+        the joints' reference."""
+        noise = self.cfg.init_joint_noise
+        q = pose.joints + rng.uniform(-noise, noise, 12)
+        poses.place(self.physics, q, pose.roll, pose.pitch, yaw)
+        mujoco.mj_forward(self.model, self.physics.data)
+        self.filter.reset(self.physics.joint_reference())
 
     def _near_draw(self, share: float, rng: np.random.Generator) -> bool:
         """Whether this episode gets an option for near goals (``env.goal_near_stand``: a
