@@ -276,8 +276,7 @@ class LocomotionEnv(gym.Env):
             a = self.physics.idx.root_qvel
             d.qvel[a : a + 2] = rot_z(yaw) @ np.array([v, 0.0])
             d.qvel[self.physics.idx.qvel_joints] = self.gait.joint_velocity(self.phase0)
-            mujoco.mj_forward(m, d)
-            self.filter.reset(self.physics.joint_reference())
+            self._settle()
         else:
             if mode not in poses.POSES:
                 from melacli.errors import MelaError
@@ -334,6 +333,11 @@ class LocomotionEnv(gym.Env):
         noise = self.cfg.init_joint_noise
         q = pose.joints + rng.uniform(-noise, noise, 12)
         poses.place(self.physics, q, pose.roll, pose.pitch, yaw)
+        self._settle()
+
+    def _settle(self) -> None:
+        """After placing the robot: recompute the derived state (``mj_forward``) and reset the
+        action filter to the joints' reference."""
         mujoco.mj_forward(self.model, self.physics.data)
         self.filter.reset(self.physics.joint_reference())
 
